@@ -391,9 +391,18 @@ def _serve(scenario, bus, lockstep, duration_s, out, start_timeout_s, stop, want
         else:
             node.publish_frame()
             step_end = t0 + (k + 1) * ts
+            # Once every command of step k is in, the state at k+1 is determined (zero-order
+            # hold): advance now, so frame k+1 leaves at its instant like a camera's, instead of
+            # one physics step late. REST-driven robots move by what their driver sends until
+            # the boundary, so they advance at the boundary.
+            advanced = False
             while bus.now_s() < step_end and not stop.is_set():
-                node.commands_in()
+                if node.commands_in() and not advanced and not links:
+                    node.advance()
+                    advanced = True
                 bus.wait([node.commands], step_end)
+            if advanced:
+                continue
         node.advance()
     rest = rest_figures(apis)  # at the end of the last step, before the drivers are stopped
     result = node.result(time.perf_counter() - t_wall)
