@@ -83,7 +83,8 @@ class Subscription:
             if not self.latest_only and len(self._queue) == self._queue.maxlen:
                 self.bus.stats.overflow += 1
             self._queue.append((key, data, recv_time_s))
-            self.bus._cond.notify_all()
+            if self.bus._armed[self]:  # wake the loop only if it waits for this subscription
+                self.bus._cond.notify_all()
 
     def pending(self) -> bool:
         """Whether samples are waiting to be taken."""
@@ -91,6 +92,8 @@ class Subscription:
 
     def take(self) -> list[Received]:
         """Decode and return every queued sample, oldest first; rejected ones are counted."""
+        if not self._queue:  # nothing queued (a sample pushed just now is taken next time)
+            return []
         with self.bus._cond:
             raw = list(self._queue)
             self._queue.clear()
@@ -137,7 +140,8 @@ class AliveWatch:
             else:
                 self._alive.discard(key)
             self._changed = True
-            self.bus._cond.notify_all()
+            if self.bus._armed[self]:
+                self.bus._cond.notify_all()
 
     def pending(self) -> bool:
         return self._changed
@@ -182,6 +186,9 @@ class Bus:
         self.queue_depth = queue_depth
         self.stats = BusStats()
         self._cond = threading.Condition()
+        # What waiting threads wait for (under _cond): a sample for anything else is queued
+        # without waking anyone, so a loop wakes only for the data it can use now.
+        self._armed: Counter = Counter()
         self._seq: dict[str, int] = {}
 
     # -- the interface ---------------------------------------------------------------------

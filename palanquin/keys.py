@@ -27,6 +27,7 @@ are 1-32 characters of ``A-Z a-z 0-9 _ -``, so no key ever contains a wildcard b
 
 from __future__ import annotations
 
+import functools
 import re
 from dataclasses import dataclass
 
@@ -189,11 +190,13 @@ def parse(key: str) -> KeyInfo | None:
     return None
 
 
+@functools.lru_cache(maxsize=8192)
 def intersects(key_expr_a: str, key_expr_b: str) -> bool:
     """Whether two key expressions (with ``*`` and ``**`` chunks) match a common key.
 
-    The in-memory bus routes with this; it agrees with ``zenoh.KeyExpr.intersects`` for the
-    chunk wildcards (``$*`` inside a chunk is not supported here).
+    The in-memory bus routes every message with this, so answers are cached (a fleet has
+    few keys); it agrees with ``zenoh.KeyExpr.intersects`` for the chunk wildcards (``$*``
+    inside a chunk is not supported here).
     """
     return _intersect(tuple(key_expr_a.split("/")), tuple(key_expr_b.split("/")))
 

@@ -157,12 +157,16 @@ class ZenohBus(Bus):
             return any(w.pending() for w in waitables)
 
         with self._cond:
-            while not ready():
-                remaining = deadline_s - time.monotonic()
-                if remaining <= 0.0:
-                    return False
-                self._cond.wait(remaining)
-            return True
+            self._armed.update(waitables)
+            try:
+                while not ready():
+                    remaining = deadline_s - time.monotonic()
+                    if remaining <= 0.0:
+                        return False
+                    self._cond.wait(remaining)
+                return True
+            finally:
+                self._armed.subtract(waitables)
 
     # -- liveliness ------------------------------------------------------------------------
     def declare_token(self, key: str) -> Token:
