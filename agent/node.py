@@ -43,11 +43,21 @@ from palanquin.messages import Reference as ReferenceMsg
 @dataclass
 class Wait:
     """What a step waits for: ``ready()`` takes what has arrived and says whether it is all
-    there; ``deadline_s`` is on the bus clock (None: no deadline, lockstep)."""
+    there; ``deadline_s`` is on the bus clock (None: no deadline, lockstep).
+
+    ``subscriptions`` are what a blocking driver sleeps on until ``ready()``: a tuple, or a
+    function asked before each sleep, so a step can sleep on just the one source it expects
+    last (the others' samples are queued without waking it).
+    """
 
     ready: Callable[[], bool]
     deadline_s: float | None
-    subscriptions: tuple[Subscription, ...]
+    subscriptions: tuple[Subscription, ...] | Callable[[], tuple[Subscription, ...]]
+
+    def wake_on(self) -> tuple[Subscription, ...]:
+        """The subscriptions to sleep on now."""
+        subs = self.subscriptions
+        return subs() if callable(subs) else subs
 
 
 @dataclass
@@ -85,8 +95,13 @@ class AgentNode:
         name = fleet.name
         self.poses = bus.subscribe(keys.pose(name), latest_only=True)
         self.paths = bus.subscribe(keys.path(name), depth=8)
-        self.plans = bus.subscribe(keys.plan(name, "*"), depth=8 * self.n)
-        self.iterates = bus.subscribe(keys.iterate(name, "*"), depth=8 * self.n * self.iterations)
+        # One subscription per neighbour, only for what the scheme exchanges: a step sleeps on
+        # the neighbour it expects last, not on every sample of every robot.
+        others = [(j, rid) for j, rid in enumerate(fleet.ids) if j != self.index]
+        self.plans = {j: bus.subscribe(keys.plan(name, rid), depth=8)
+                      for j, rid in others} if self.scheme == "sdmpc" else {}
+        self.iterates = {j: bus.subscribe(keys.iterate(name, rid), depth=8 * self.iterations)
+                         for j, rid in others} if self.scheme == "idmpc" else {}
         self.alive = bus.watch_alive(keys.alive(name, "agent", "*"))
         self.nav_cfg = fleet.navigation
         self.references = bus.subscribe(keys.reference(name), depth=16)
@@ -107,6 +122,7 @@ class AgentNode:
         self.key_telemetry = keys.telemetry(name, robot_id)
         self._peer_keys = {keys.alive(name, "agent", rid) for rid in fleet.ids}
         self.counters = Counters()
+        self._telemetry_held: tuple[float | None, Telemetry] | None = None  # (due, message)
         self.path: Path | None = None
         self._iterate_buffer: dict[tuple[int, int, int], Iterate] = {}
         self._stopped = True  # until the formation is complete and a mission has arrived
@@ -136,15 +152,17 @@ class AgentNode:
         return self.path is not None
 
     def _take_plans(self) -> None:
-        for r in self.plans.take():
-            if isinstance(r.msg, Plan):
-                self.core.receive(r.msg)
+        for j, sub in self.plans.items():
+            for r in sub.take():
+                if isinstance(r.msg, Plan) and r.msg.robot == j:
+                    self.core.receive(r.msg)
 
     def _take_iterates(self) -> None:
-        for r in self.iterates.take():
-            it = r.msg
-            if isinstance(it, Iterate) and it.robot != self.index:
-                self._iterate_buffer[(it.k, it.iteration, it.robot)] = it
+        for j, sub in self.iterates.items():
+            for r in sub.take():
+                it = r.msg
+                if isinstance(it, Iterate) and it.robot == j:
+                    self._iterate_buffer[(it.k, it.iteration, it.robot)] = it
 
     def formation_complete(self) -> bool:
         """Every robot's agent token is present."""
@@ -280,17 +298,25 @@ class AgentNode:
             if self.lockstep and frame.k > 0 and after and not previous_in():
                 # Lockstep: the later robots' plans of step k-1 come from other processes and
                 # may arrive after frame k; Algorithm 1 shifts exactly those, so wait for them.
-                yield Wait(previous_in, None, (self.plans,))
+                yield Wait(previous_in, None, tuple(self.plans[j] for j in after))
+
+            def missing() -> list[int]:
+                return [j for j in before if core.plans.get(j) is None or core.plans[j].k != frame.k]
 
             def plans_in() -> bool:
                 self._take_plans()
-                return all(core.plans.get(j) is not None and core.plans[j].k == frame.k for j in before)
+                return not missing()
+
+            def last_missing() -> tuple[Subscription, ...]:
+                # The robots before us publish in order: sleep on the latest one not yet in.
+                late = missing()
+                return (self.plans[late[-1]],) if late else ()
 
             if before and not plans_in():
                 t_w = self.bus.now_s()
-                yield Wait(plans_in, self._deadline(t_start, pos / self.n), (self.plans,))
+                yield Wait(plans_in, self._deadline(t_start, pos / self.n), last_missing)
                 wait_s += self.bus.now_s() - t_w
-                late = [j for j in before if core.plans.get(j) is None or core.plans[j].k != frame.k]
+                late = missing()
                 if late:
                     c.deadline_misses += 1
                     c.candidates_used += len(late)
@@ -317,10 +343,14 @@ class AgentNode:
                     self._take_iterates()
                     return all((frame.k, n + 1, j) in self._iterate_buffer for j in others)
 
+                def one_missing(n: int = n) -> tuple[Subscription, ...]:
+                    # Sleep on one robot not yet in; the others' iterates queue meanwhile.
+                    late = [j for j in others if (frame.k, n + 1, j) not in self._iterate_buffer]
+                    return (self.iterates[late[0]],) if late else ()
+
                 if not iterates_in():
                     t_w = self.bus.now_s()
-                    yield Wait(iterates_in, self._deadline(t_start, (n + 1) / self.iterations),
-                               (self.iterates,))
+                    yield Wait(iterates_in, self._deadline(t_start, (n + 1) / self.iterations), one_missing)
                     if n < self.iterations - 1:  # waits before the command; the last is after it
                         wait_s += self.bus.now_s() - t_w
                 missing = 0
@@ -374,11 +404,16 @@ class AgentNode:
         return cmd
 
     def _telemetry(self, frame, t_start, wall_start, solve_s, wait_s, last, commanded_s=None) -> None:
-        """Publish this step's Telemetry; the step latency is capture -> command published."""
+        """This step's Telemetry; the step latency is capture -> command published.
+
+        In lockstep it is published at once; in real time it is held until the end of the
+        step's time budget (:meth:`flush_telemetry`), so it never competes with this step's
+        plans, iterates and commands for the CPU and the network.
+        """
         c = self.counters
         missing = len(self._peer_keys - set(self.alive.alive()))
-        self.bus.publish(
-            self.key_telemetry,
+        self._telemetry_held = (
+            self._deadline(t_start, 1.0),  # None in lockstep
             Telemetry(
                 robot=self.index,
                 k=frame.k,
@@ -397,18 +432,49 @@ class AgentNode:
                 stopped=self._stopped,
             ),
         )
+        if self.lockstep:
+            self.flush_telemetry()
+
+    @property
+    def telemetry_due_s(self) -> float | None:
+        """When the held telemetry goes out (bus clock), or None if nothing is held."""
+        return None if self._telemetry_held is None else self._telemetry_held[0]
+
+    def flush_telemetry(self, now_s: float | None = None) -> None:
+        """Publish the held telemetry if it is due at ``now_s`` (None: publish it now)."""
+        held = self._telemetry_held
+        if held is not None and (now_s is None or held[0] is None or now_s >= held[0]):
+            self._telemetry_held = None
+            self.bus.publish(self.key_telemetry, held[1])
 
     def close(self) -> None:
+        self.flush_telemetry()
         self.token.undeclare()
-        for s in (self.poses, self.paths, self.plans, self.iterates, self.references, *self.scans.values()):
+        for s in (self.poses, self.paths, self.references, *self.plans.values(), *self.iterates.values(),
+                  *self.scans.values()):
             s.close()
         self.alive.close()
 
 
-def _rss_bytes() -> int:
-    """Resident memory now (Linux /proc), else the peak from getrusage."""
-    try:
-        with open(f"/proc/{os.getpid()}/statm") as fh:
-            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
-    except (OSError, ValueError, IndexError):
+class _ResidentMemory:
+    """Resident memory now, read from /proc/self/statm through a descriptor kept open (opening
+    a /proc file costs more than the rest of a step's telemetry); the peak from getrusage
+    where there is no /proc."""
+
+    def __init__(self) -> None:
+        try:
+            self._fd: int | None = os.open("/proc/self/statm", os.O_RDONLY)
+        except OSError:
+            self._fd = None
+        self._page = os.sysconf("SC_PAGE_SIZE")
+
+    def __call__(self) -> int:
+        if self._fd is not None:
+            try:
+                return int(os.pread(self._fd, 128, 0).split()[1]) * self._page
+            except (OSError, ValueError, IndexError):
+                pass
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+_rss_bytes = _ResidentMemory()

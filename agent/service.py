@@ -2,8 +2,9 @@
 
 A thin loop around :class:`agent.node.AgentNode`: wait for the next pose frame, run the
 node's step generator with real waits (until each wait's deadline in real time, until the
-lockstep timeout in lockstep), ping the systemd watchdog from the loop itself, and hold the
-robot at zero velocity when no pose has arrived for ``network.pose_max_age_s``.
+lockstep timeout in lockstep), ping the systemd watchdog from the loop itself, send the
+step's telemetry when its time budget is over, and hold the robot at zero velocity when no
+pose has arrived for ``network.pose_max_age_s``.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ def drive(gen: Generator[Wait, None, Command], bus: Bus, *, lockstep_timeout_s: 
         while True:
             deadline = wait.deadline_s if wait.deadline_s is not None else bus.now_s() + lockstep_timeout_s
             while not wait.ready() and bus.now_s() < deadline and not stop.is_set():
-                bus.wait(wait.subscriptions, min(deadline, bus.now_s() + 0.25))
+                bus.wait(wait.wake_on(), min(deadline, bus.now_s() + 0.25))
                 notifier.watchdog()
             wait = next(gen)
     except StopIteration as done:
@@ -65,7 +66,9 @@ def main(
         while not stop.is_set():
             notifier.watchdog()
             responder.poll()
-            bus.wait([node.poses, sim, responder.subscription], bus.now_s() + 0.25)
+            until, due = bus.now_s() + 0.25, node.telemetry_due_s
+            bus.wait([node.poses, sim, responder.subscription], until if due is None else min(until, due))
+            node.flush_telemetry(bus.now_s())
             responder.poll()
             present = bool(sim.alive())
             sim_seen |= present
@@ -74,6 +77,7 @@ def main(
                 break
             frame = node.latest_pose()
             if frame is not None and frame.k != last_k:
+                node.flush_telemetry()  # the previous step's, if its budget has not run out yet
                 if frame.k < last_k:
                     log.warning("pose frames restarted at k=%d (was %d)", frame.k, last_k)
                 last_k, last_frame_s = frame.k, bus.now_s()
