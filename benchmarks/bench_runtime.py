@@ -25,6 +25,13 @@ Figures:
 - **CPU share**: each agent's process CPU time over the measured steps divided by their wall
   time (``cpu_time_s`` of its telemetry), in % of one core.
 
+- **floor**: the same agents' own work in one process (no transport; SDMPC the five in series,
+  IDMPC the slowest robot) plus the critical path's hops at the idle two-process hop time
+  measured in the same session: the step time with one core per agent.
+
+The listener takes its samples in batches (its main thread waits on nothing), so that the
+measurement adds as little load as it can to the two cores the swarm runs on.
+
 The first ``WARMUP_STEPS`` running steps are left out (first solves, caches).
 """
 
@@ -163,7 +170,10 @@ def run_once(scheme: str, iterations: int | None, duration_s: float, workdir: Pa
                       "--listen", "tcp/127.0.0.1:0")
             end = time.monotonic() + duration_s + 120
             while sim.poll() is None and time.monotonic() < end:
-                bus.wait(subs, bus.now_s() + 0.2)
+                # Samples are stamped on arrival and queued; this loop takes them in batches
+                # (it waits on nothing), so the listener's main thread does not compete with
+                # the agents for the two cores at every message.
+                bus.wait([], bus.now_s() + 0.5)
                 for r in subs[0].take():
                     if isinstance(r.msg, Telemetry) and 0 <= r.msg.robot < n:
                         tele[r.msg.robot].append((r.recv_time_s, r.msg))
@@ -295,15 +305,31 @@ def compute_floor(scheme: str, iterations: int | None, duration_s: float, workdi
     return {"agent_step_ms": _stats_ms(list(work.ravel())), "critical_path_compute_ms": _stats_ms(list(path))}
 
 
+# Hops on the critical path, pose frame capture -> the last command published: the frame, then
+# SDMPC four plans in sequence; IDMPC one exchange of iterates (the command follows the own
+# final iterate at once, the last exchange is for the next step's candidates).
+CRITICAL_HOPS = {"sdmpc": 5, "idmpc": 2, "central": 1}
+
+
 def bench_runtime(schemes: tuple[str, ...] = ("sdmpc", "idmpc"), duration_s: float = 30.0) -> dict:
-    """Both schemes (IDMPC with n_max = 2), one run each; machine and date attached."""
+    """Both schemes (IDMPC with n_max = 2), one run each; machine and date attached.
+
+    Each run also gets its *floor* on this host: the in-process critical-path compute plus
+    ``CRITICAL_HOPS`` idle Zenoh hops (a Plan-sized probe between two otherwise idle
+    processes, measured in the same session): what the step would take if the processes did
+    not share two cores, i.e. with one core per agent as on the robots.
+    """
+    from benchmarks.bench_wire import bench_zenoh_hop
+
+    hop_ms = float(np.median(bench_zenoh_hop(500, 122)) * 1e3)
     out = {"machine": machine(), "date_utc": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-           "runs": []}
+           "idle_hop_ms": hop_ms, "runs": []}
     for scheme in schemes:
         with tempfile.TemporaryDirectory(prefix=f"bench-runtime-{scheme}-") as d:
             iterations = 2 if scheme == "idmpc" else None
             run = run_once(scheme, iterations, duration_s, Path(d))
             run["in_process"] = compute_floor(scheme, iterations, duration_s, Path(d))
+            run["floor_ms"] = run["in_process"]["critical_path_compute_ms"]["median"] + CRITICAL_HOPS[scheme] * hop_ms
             out["runs"].append(run)
     return out
 
@@ -311,8 +337,9 @@ def bench_runtime(schemes: tuple[str, ...] = ("sdmpc", "idmpc"), duration_s: flo
 def markdown(result: dict) -> str:
     rows = ["| scheme | steps | step time median / p99 / max [ms] | listener view median / p99 / max [ms] "
             "| slowest solve median [ms] | sum of solves median [ms] | RSS max [MB] "
-            "| CPU share [% of a core] | deadline misses | load avg | in-process compute median / p99 [ms] |",
-            "| --- | ---: | --- | --- | ---: | ---: | ---: | --- | ---: | --- | --- |"]
+            "| CPU share [% of a core] | deadline misses | load avg | frame age median [ms] "
+            "| in-process compute median / p99 [ms] | floor [ms] |",
+            "| --- | ---: | --- | --- | ---: | ---: | ---: | --- | ---: | --- | ---: | --- | ---: |"]
     for r in result["runs"]:
         st, ls = r["step_time_ms"], r["listener_step_time_ms"]
         name = r["scheme"].upper() + (f" n_max = {r['iterations']}" if r["iterations"] else "")
@@ -325,8 +352,10 @@ def markdown(result: dict) -> str:
             f"| {r['slowest_solve_ms']['median']:.2f} | {r['sum_of_solves_ms']['median']:.2f} | {rss:.0f} "
             f"| {min(cpu):.1f}-{max(cpu):.1f} | {misses} "
             f"| {r['load_average_before'][0]:.1f} -> {r['load_average_after'][0]:.1f} "
+            f"| {r['frame_age_at_listener_ms']['median']:.1f} "
             f"| {r['in_process']['critical_path_compute_ms']['median']:.2f} / "
-            f"{r['in_process']['critical_path_compute_ms']['p99']:.2f} |")
+            f"{r['in_process']['critical_path_compute_ms']['p99']:.2f} | {r['floor_ms']:.1f} |")
+    rows.append(f"\nIdle Zenoh hop (Plan-sized probe, two processes): {result['idle_hop_ms']:.3f} ms median.")
     return "\n".join(rows)
 
 
