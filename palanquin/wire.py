@@ -463,6 +463,10 @@ class Decoder:
         self.n = n_robots
         self.h = horizon
         self._fleet_field = fleet.encode("ascii").ljust(32, b"\0")
+        # The last few results by payload: in one process (the in-process runner) every
+        # subscriber receives the same bytes object, decoded once. Decoding is a pure function
+        # of the bytes and decoded arrays are read-only, so sharing a result is safe.
+        self._memo: dict[bytes, Envelope | Rejected] = {}
         self._readers: dict[MsgType, Callable[[_Header, bytes], Message]] = {
             MsgType.POSE_FRAME: self._pose_frame,
             MsgType.PLAN: self._plan,
@@ -487,15 +491,25 @@ class Decoder:
 
     def decode(self, data: bytes | bytearray | memoryview) -> Envelope | Rejected:
         """The message in ``data``, or why it was rejected. Never raises."""
+        memo = self._memo
+        if type(data) is bytes:
+            hit = memo.get(data)
+            if hit is not None:
+                return hit
         try:
             buf = bytes(data)
             hdr = self._header(buf)
             msg = self._readers[hdr.mtype](hdr, buf[HEADER_SIZE:])
-            return Envelope(hdr.mtype, hdr.fleet, hdr.seq, hdr.send_time_s, msg)
+            out: Envelope | Rejected = Envelope(hdr.mtype, hdr.fleet, hdr.seq, hdr.send_time_s, msg)
         except _Reject as rej:
-            return Rejected(rej.reason, rej.detail)
+            out = Rejected(rej.reason, rej.detail)
         except Exception as exc:  # a decoder bug must not reach a service loop either
-            return Rejected(Reason.INTERNAL, f"{type(exc).__name__}: {exc}")
+            out = Rejected(Reason.INTERNAL, f"{type(exc).__name__}: {exc}")
+        if type(data) is bytes:
+            if len(memo) >= 64:
+                memo.clear()
+            memo[data] = out
+        return out
 
     # -- header ----------------------------------------------------------------------------
     def _header(self, buf: bytes) -> _Header:
