@@ -24,6 +24,8 @@ deciding these cases by sign).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
@@ -78,22 +80,25 @@ def convex_hull(points_m: np.ndarray, eps: float = EPS_M) -> np.ndarray:
     if len(p) <= 2:
         return p
 
-    def chain(pts: np.ndarray) -> list[np.ndarray]:
-        out: list[np.ndarray] = []
-        for q in pts:
+    def chain(pts: list[tuple[float, float]]) -> list[tuple[float, float]]:
+        # On Python floats: the same IEEE operations as on arrays, without numpy's per-call cost.
+        out: list[tuple[float, float]] = []
+        for qx, qy in pts:
             # Pop while the turn out[-2] -> out[-1] -> q is not a left turn by more than eps
             # (cross / |edge| is the distance of q from the line).
             while len(out) >= 2:
-                e = out[-1] - out[-2]
-                if cross2(e, q - out[-2]) > eps * max(np.hypot(*e), 1e-300):
+                (ax, ay), (bx, by) = out[-2], out[-1]
+                ex, ey = bx - ax, by - ay
+                if ex * (qy - ay) - ey * (qx - ax) > eps * max(math.hypot(ex, ey), 1e-300):
                     break
                 out.pop()
-            out.append(q)
+            out.append((qx, qy))
         return out
 
-    lower = chain(p)
-    upper = chain(p[::-1])
-    hull = np.array(lower[:-1] + upper[:-1])
+    pts = [tuple(q) for q in p.tolist()]
+    lower = chain(pts)
+    upper = chain(pts[::-1])
+    hull = np.array(lower[:-1] + upper[:-1], dtype=float)
     if len(hull) < 3:  # all collinear (within eps): the two extreme points along the line
         far = p[int(np.argmax(np.hypot(*(p - p[0]).T)))]
         other = p[int(np.argmax(np.hypot(*(p - far).T)))]

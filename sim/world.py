@@ -31,10 +31,10 @@ class Obstacles:
         if self.polygons:
             self.starts = np.vstack(self.polygons)  # (E, 2) edge starts
             self.ends = np.vstack([np.roll(p, -1, axis=0) for p in self.polygons])  # (E, 2)
-            self.owner = np.concatenate([np.full(len(p), j) for j, p in enumerate(self.polygons)])
+            # Each polygon's edges are contiguous: reduce per polygon with one reduceat call.
+            self._first = np.concatenate([[0], np.cumsum([len(p) for p in self.polygons])[:-1]])
         else:
             self.starts = self.ends = np.zeros((0, 2))
-            self.owner = np.zeros(0, int)
         self.edges = self.ends - self.starts
         self._len2 = np.maximum(np.einsum("ij,ij->i", self.edges, self.edges), 1e-300)
 
@@ -57,9 +57,9 @@ class Obstacles:
         with np.errstate(divide="ignore", invalid="ignore"):
             x_cross = self.starts[:, 0] + (py - y0) * self.edges[:, 0] / (y1 - y0)
         crossing = straddle & (p[:, 0:1] < x_cross)
-        counts = np.zeros((len(p), len(self.polygons)), int)
-        for j in range(len(self.polygons)):
-            counts[:, j] = crossing[:, self.owner == j].sum(axis=1)
+        if len(self.polygons) == 0:
+            return np.zeros((len(p), 0), bool)
+        counts = np.add.reduceat(crossing.astype(int), self._first, axis=1)
         return counts % 2 == 1
 
     def disc_overlaps(self, centres_m: np.ndarray, radius_m: float) -> np.ndarray:
@@ -67,10 +67,7 @@ class Obstacles:
         c = np.asarray(centres_m, dtype=float)
         if len(self.polygons) == 0:
             return np.zeros((len(c), 0), bool)
-        dist = self.distance_to_edges(c)
-        near = np.zeros((len(c), len(self.polygons)), bool)
-        for j in range(len(self.polygons)):
-            near[:, j] = dist[:, self.owner == j].min(axis=1) < radius_m
+        near = np.minimum.reduceat(self.distance_to_edges(c), self._first, axis=1) < radius_m
         return near | self.inside(c)
 
 
