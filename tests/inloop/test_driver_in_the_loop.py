@@ -29,7 +29,9 @@ SCHEME = "idmpc"
 @pytest.fixture(scope="module")
 def driven(tmp_path_factory):
     out = tmp_path_factory.mktemp("inloop") / "driver"
-    summary = run_swarm(SCENARIO, scheme=SCHEME, lockstep=False, with_driver=True, out=out, timeout_s=150.0)
+    # 20 s: the in-process run is within 1 cm of the goal after 16 s (the scenario's 30 s settle)
+    summary = run_swarm(SCENARIO, scheme=SCHEME, lockstep=False, with_driver=True, out=out, timeout_s=150.0,
+                        duration_s=20.0)
     return summary, out
 
 
