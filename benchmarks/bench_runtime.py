@@ -329,7 +329,8 @@ def bench_runtime(schemes: tuple[str, ...] = ("sdmpc", "idmpc"), duration_s: flo
             iterations = 2 if scheme == "idmpc" else None
             run = run_once(scheme, iterations, duration_s, Path(d))
             run["in_process"] = compute_floor(scheme, iterations, duration_s, Path(d))
-            run["floor_ms"] = run["in_process"]["critical_path_compute_ms"]["median"] + CRITICAL_HOPS[scheme] * hop_ms
+            compute_ms = run["in_process"]["critical_path_compute_ms"]["median"]
+            run["floor_ms"] = compute_ms + CRITICAL_HOPS[scheme] * hop_ms
             out["runs"].append(run)
     return out
 
