@@ -1,4 +1,4 @@
-"""A dense QP built once and re-solved with new vectors: the one place PIQP is called.
+"""A QP built once and re-solved with new vectors: the one place PIQP is called.
 
     minimise   1/2 z' P z + c' z
     subject to A z = b,   h_l <= G z <= h_u,   z_l <= z <= z_u
@@ -7,6 +7,10 @@ P, A and G are fixed at construction (PIQP's ``setup``); each :meth:`DenseQP.sol
 only the vectors that changed (``update``). PIQP prints dimension errors instead of raising,
 so every vector is shape-checked here first; it is always called with keywords; its status
 is returned as data; after a failed solve the next call runs ``setup`` again.
+
+:class:`DenseQP` uses PIQP's dense solver (small problems with full matrices: IDMPC, central
+MPC); :class:`SparseQP` its sparse solver on scipy CSC matrices (SDMPC with the states as
+variables: banded dynamics, two-row rate constraints).
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import piqp
+from scipy import sparse
 
 from palanquin.config.fleet import SolverConfig
 
@@ -60,9 +65,9 @@ class DenseQP:
         self.n = p.shape[0]
         if p.shape != (self.n, self.n):
             raise ValueError(f"P: expected a square matrix, got shape {p.shape}")
-        self.p = np.ascontiguousarray(p, dtype=float)
-        self.a = None if a is None else np.ascontiguousarray(a, dtype=float)
-        self.g = None if g is None else np.ascontiguousarray(g, dtype=float)
+        self.p = self._matrix(p)
+        self.a = None if a is None else self._matrix(a)
+        self.g = None if g is None else self._matrix(g)
         for name, mat in (("A", self.a), ("G", self.g)):
             if mat is not None and (mat.ndim != 2 or mat.shape[1] != self.n):
                 raise ValueError(f"{name}: expected shape (m, {self.n}), got {mat.shape}")
@@ -86,16 +91,29 @@ class DenseQP:
         self._sizes = {"c": self.n, "x_l": self.n, "x_u": self.n, "b": self.m_eq,
                        "h_l": self.m_in, "h_u": self.m_in}
 
+    @staticmethod
+    def _matrix(m) -> np.ndarray:
+        return np.ascontiguousarray(m, dtype=float)
+
+    @staticmethod
+    def _new_solver() -> piqp.DenseSolver:
+        return piqp.DenseSolver()
+
+    def _p_upper(self) -> np.ndarray:
+        return self.p  # the dense solver reads the upper triangle itself
+
     def _setup(self) -> piqp.DenseSolver:
-        solver = piqp.DenseSolver()
+        solver = self._new_solver()
         solver.settings.eps_abs = self.settings.eps_abs
         solver.settings.eps_rel = self.settings.eps_rel
+        solver.settings.eps_duality_gap_abs = self.settings.eps_gap_abs
+        solver.settings.eps_duality_gap_rel = self.settings.eps_gap_rel
         solver.settings.max_iter = self.settings.max_iter
         solver.settings.compute_timings = True
         solver.settings.verbose = False
         v = self._vectors
         solver.setup(
-            P=self.p,
+            P=self._p_upper(),
             c=v["c"],
             A=self.a,
             b=v.get("b"),
@@ -141,3 +159,30 @@ class DenseQP:
     def vectors(self) -> dict[str, np.ndarray]:
         """The vectors of the last solve (read-only use)."""
         return self._vectors
+
+    @property
+    def solution(self) -> np.ndarray:
+        """z of the last successful solve (for KKT checks)."""
+        if self._solver is None:
+            raise RuntimeError("no successful solve to read the solution from")
+        return np.array(self._solver.result.x)
+
+
+class SparseQP(DenseQP):
+    """The same on PIQP's sparse solver: P, A and G as scipy sparse matrices (CSC; P's upper
+    triangle is read), for problems whose matrices are mostly zeros."""
+
+    @staticmethod
+    def _matrix(m) -> sparse.csc_matrix:
+        return sparse.csc_matrix(m, dtype=float)
+
+    @staticmethod
+    def _new_solver() -> piqp.SparseSolver:
+        solver = piqp.SparseSolver()
+        # Condensing both constraint kinds into the KKT system: the fastest of PIQP's sparse
+        # KKT solvers on SDMPC's problem (315 vs 347-362 us at H = 20; its multistage solver 4x slower).
+        solver.settings.kkt_solver = piqp.KKTSolver.sparse_ldlt_cond
+        return solver
+
+    def _p_upper(self) -> sparse.csc_matrix:
+        return sparse.triu(self.p, format="csc")

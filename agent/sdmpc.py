@@ -10,11 +10,15 @@ only through the cost (7), which uses the neighbours' *assumed* position traject
               |u_i(k) - u_i(k-1)|_inf <= Δu_max  (k = t: from the input applied last),
               |v_i(k)|_inf <= v_max for k >= h,  v_i(t+H) = 0                  (8)
 
-Condensed form: with positions p = Φ_p x0 + Γ_p U the cost is 1/2 U'PU + c'U where P is
-constant (the coefficient of r_i in every term of (7) is a constant: 1/N, 1-1/N, -1/N), so
-P, the constraint matrices and PIQP's factorisation pattern are built once in
-:meth:`SdmpcController.__init__`; a step only computes c and the bound vectors.
-The k = t term of (7) does not depend on U and is dropped.
+Sparse form: the decision vector keeps the states, z = [x(t+1); ...; x(t+H); u(t); ...;
+u(t+H-1)], with the dynamics as banded equalities. Then the velocity bounds of (8) are simple
+bounds on z, the rate bounds are H two-row differences, and the cost is block diagonal:
+1/2 z'Pz + c'z where P is constant (the coefficient of r_i in every term of (7) is a constant:
+1/N, 1-1/N, -1/N). P, the constraint matrices and PIQP's sparse factorisation pattern are built
+once in :meth:`SdmpcController.__init__`; a step only computes c, A x(t) and the first rate
+bounds. (The condensed form, U alone with dense matrices, solves the same problem; on 40 inputs
+with 78 dense constraint rows PIQP's dense solver took 1.7x as long.) The k = t term of (7)
+does not depend on z and is dropped.
 """
 
 from __future__ import annotations
@@ -22,9 +26,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import sparse
 
 from agent.model import RobotModel
-from agent.qp import DenseQP
+from agent.qp import SparseQP
 from agent.reference import Reference
 from palanquin.config.fleet import FleetConfig
 from palanquin.messages import Plan
@@ -111,7 +116,7 @@ class SdmpcController:
         h, n = self.horizon, self.n
         self.a, self.b = RobotModel(rc.mass_kg, rc.damping_ns_per_m).discrete(ctrl.ts_s)
 
-        # Prediction x(k) = Phi[k] x0 + Gam[k] U, k = 0..H, U = [u(0); ...; u(H-1)].
+        # Prediction x(k) = Phi[k] x0 + Gam[k] U, k = 0..H, U = [u(0); ...; u(H-1)] (simulate).
         phi = np.zeros((h + 1, 4, 4))
         gam = np.zeros((h + 1, 4, 2 * h))
         phi[0] = np.eye(4)
@@ -123,40 +128,53 @@ class SdmpcController:
         self._phi_flat = phi.reshape(-1, 4)  # (4(H+1), 4)
         self._gam_flat = gam.reshape(-1, 2 * h)  # (4(H+1), 2H)
 
-        # Cost (7) on positions k = 1..H-1: r_i enters every term with a constant factor.
+        # z = [x(1..H) (4H), u(0..H-1) (2H)]; x(k) at 4(k-1), u(k) at 4H + 2k.
+        nx = 4 * h
+        self._nx = nx
         self.cost_steps = np.arange(1, h)
+        # Cost (7) on positions k = 1..H-1: r_i enters every term with a constant factor.
         w = self.q_com / n**2 + ((1 - 1 / n) ** 2 + (n - 1) / n**2) * self.q_form
-        gp = gam[self.cost_steps, 0:2, :].reshape(-1, 2 * h)  # (2(H-1), 2H)
-        pp = phi[self.cost_steps, 0:2, :].reshape(-1, 4)  # (2(H-1), 4)
-        w_blk = np.kron(np.eye(h - 1), w)
-        r_blk = np.kron(np.eye(h), self.r)
-        p = 2.0 * (gp.T @ w_blk @ gp + r_blk)
-        self.c_from_x0 = 2.0 * gp.T @ w_blk @ pp  # (2H, 4)
-        self.c_from_g = 2.0 * gp.T  # (2H, 2(H-1))
-
-        # Inequalities G U in [h_l, h_u]: rate rows (Δu), then velocity rows k = h..H-1.
-        diff = np.eye(2 * h) - np.eye(2 * h, k=-2)
+        p = sparse.lil_matrix((nx + 2 * h, nx + 2 * h))
+        w2, r2 = 2.0 * w, 2.0 * self.r  # (2, 2) each
+        for k in self.cost_steps:
+            i = 4 * (k - 1)
+            p[i : i + 2, i : i + 2] = w2
+        for k in range(h):
+            j = nx + 2 * k
+            p[j : j + 2, j : j + 2] = r2
+        # Equalities: x(k+1) - A x(k) - B u(k) = 0 (k = 0: x(1) - B u(0) = A x0); v(H) = 0.
+        a_eq = sparse.lil_matrix((nx + 2, nx + 2 * h))
+        for k in range(h):
+            r = 4 * k
+            a_eq[r : r + 4, r : r + 4] = np.eye(4)
+            if k > 0:
+                a_eq[r : r + 4, r - 4 : r] = -self.a
+            a_eq[r : r + 4, nx + 2 * k : nx + 2 * k + 2] = -self.b
+        a_eq[nx : nx + 2, nx - 2 : nx] = np.eye(2)
+        self._b = np.zeros(nx + 2)
+        # Rate rows: u(k) - u(k-1) in [-Δu_max, Δu_max]; k = 0 against the input applied last.
+        g = sparse.lil_matrix((2 * h, nx + 2 * h))
+        for k in range(h):
+            g[2 * k : 2 * k + 2, nx + 2 * k : nx + 2 * k + 2] = np.eye(2)
+            if k > 0:
+                g[2 * k : 2 * k + 2, nx + 2 * k - 2 : nx + 2 * k] = -np.eye(2)
+        # Simple bounds: |u|_inf <= u_max; |v(k)|_inf <= v_max for k = h..H-1.
         self.v_steps = np.arange(max(cfg.v_bound_from, 1), h)
-        gv = gam[self.v_steps, 2:4, :].reshape(-1, 2 * h)
-        self.v_from_x0 = phi[self.v_steps, 2:4, :].reshape(-1, 4)
-        g = np.vstack([diff, gv])
-        # Terminal equality v(H) = 0: Gam_v[H] U = -Phi_v[H] x0.
-        a_eq = gam[h, 2:4, :]
-        self.vh_from_x0 = phi[h, 2:4, :]
-        box = np.full(2 * h, self.u_max)  # |u|_inf <= u_max as simple bounds
-        self.qp = DenseQP(p, a_eq, g, ctrl.solver, x_l=-box, x_u=box)
-        # Bound vectors updated in place: only the first rate row (from the input applied
-        # last) and the velocity rows change from step to step.
-        self._h_l = np.full(g.shape[0], -self.du_max)
-        self._h_u = np.full(g.shape[0], self.du_max)
-        self._c_from = np.hstack([self.c_from_x0, self.c_from_g])  # c = [C_x0 C_g] [x0; g]
-        self._theta = np.empty(4 + 2 * (h - 1))
-        self._rate_rows = 2 * h
+        x_l, x_u = np.full(nx + 2 * h, -np.inf), np.full(nx + 2 * h, np.inf)
+        x_l[nx:], x_u[nx:] = -self.u_max, self.u_max
+        vel = (4 * (self.v_steps - 1)[:, None] + np.arange(2, 4)).ravel()
+        x_l[vel], x_u[vel] = -self.v_max, self.v_max
+        self.qp = SparseQP(p.tocsc(), a_eq.tocsc(), g.tocsc(), ctrl.solver, x_l=x_l, x_u=x_u)
+        # Bound vectors updated in place: only the first rate row changes from step to step.
+        self._h_l = np.full(2 * h, -self.du_max)
+        self._h_u = np.full(2 * h, self.du_max)
+        self._c = np.zeros(nx + 2 * h)
+        self._c_pos = self._c[: 4 * (h - 1)].reshape(h - 1, 4)[:, 0:2]  # a view: r_i(1..H-1)
         self._prev: SdmpcResult | None = None
 
     # -- the step ---------------------------------------------------------------------------
     def linear_term(self, x0: np.ndarray, assumed: np.ndarray, reference: Reference) -> np.ndarray:
-        """c of the condensed cost for state x0 (4,), assumed positions (N, H+1, 2)."""
+        """c of the cost for assumed positions (N, H+1, 2) (x0 (4,) enters through b, not c)."""
         n, i, h = self.n, self.index, self.horizon
         # Cost steps k = 1..H-1 as slices (no fancy indexing on the hot path).
         s = assumed[:, 1:h].sum(axis=0) - assumed[i, 1:h]  # (H-1, 2) neighbours' positions summed
@@ -168,9 +186,9 @@ class SdmpcController:
         sn = s / n
         g = (sn - reference.com[1:h]) @ self._q_com_n
         g -= ((1.0 - 1.0 / n) * (sn + d_i) + (sn - d_others) / n) @ self.q_form
-        self._theta[:4] = x0
-        self._theta[4:] = g.ravel()
-        return self._c_from @ self._theta
+        # c: 2 g on r_i(1..H-1) (the x0 terms of (7) are constants here: x0 enters via b).
+        np.multiply(g, 2.0, out=self._c_pos)
+        return self._c
 
     def step(
         self, x0: np.ndarray, u_prev: np.ndarray, assumed: np.ndarray, reference: Reference
@@ -192,21 +210,13 @@ class SdmpcController:
                 f"assumed: expected shape ({self.n}, {self.horizon + 1}, 2), got {assumed.shape}"
             )
         reference.check(self.horizon, self.n)
-        rr = self._rate_rows
         self._h_l[0:2] = u_prev - self.du_max
         self._h_u[0:2] = u_prev + self.du_max
-        v_free = self.v_from_x0 @ x0
-        np.subtract(-self.v_max, v_free, out=self._h_l[rr:])
-        np.subtract(self.v_max, v_free, out=self._h_u[rr:])
-        vectors = {
-            "c": self.linear_term(x0, assumed, reference),
-            "b": -self.vh_from_x0 @ x0,
-            "h_l": self._h_l,
-            "h_u": self._h_u,
-        }
-        res = self.qp.solve(**vectors)
+        self._b[0:4] = self.a @ x0
+        c = self.linear_term(x0, assumed, reference)
+        res = self.qp.solve(c=c, b=self._b, h_l=self._h_l, h_u=self._h_u)
         if res.ok:
-            u = res.z.reshape(self.horizon, 2)
+            u = res.z[self._nx:].reshape(self.horizon, 2)
             out = SdmpcResult(u, self.simulate(x0, u), res.status, False, res.iterations, res.solve_time_us)
         else:
             u = shift_inputs(self._prev.inputs) if self._prev is not None else np.zeros((self.horizon, 2))

@@ -79,6 +79,11 @@ class SolverConfig:
 
     eps_abs: float = 1e-9  # tight enough for the 1e-6 KKT checks, cheap for these sizes
     eps_rel: float = 1e-10
+    # Duality gap: (7)'s objective is O(1e4) and flat in some input directions, so PIQP's
+    # default (1e-8, 1e-9) stopped SDMPC's sparse solve with inputs up to 4e-5 N off; one more
+    # iteration brings them within 1e-6 N.
+    eps_gap_abs: float = 1e-11
+    eps_gap_rel: float = 1e-12
     max_iter: int = 100  # a healthy solve takes 10-25 iterations; more means trouble
 
 
@@ -298,6 +303,8 @@ def _parse_controller(s: Section, robots: tuple[RobotSpec, ...]) -> ControllerCo
     solver = SolverConfig(
         eps_abs=so.number("eps_abs", sod.eps_abs, gt=0.0),
         eps_rel=so.number("eps_rel", sod.eps_rel, gt=0.0),
+        eps_gap_abs=so.number("eps_gap_abs", sod.eps_gap_abs, gt=0.0),
+        eps_gap_rel=so.number("eps_gap_rel", sod.eps_gap_rel, gt=0.0),
         max_iter=so.integer("max_iter", sod.max_iter, ge=1),
     )
     so.done()

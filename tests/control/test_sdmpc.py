@@ -108,7 +108,10 @@ def test_local_qp_satisfies_kkt_conditions(fleet, seed):
     ctrl = SdmpcController(1, fleet)
     x0, u_prev, assumed, ref = random_problem(rng, fleet, 1)
     res = ctrl.step(x0, u_prev, assumed, ref)
-    qp, z = ctrl.qp, res.inputs.ravel()
+    qp = ctrl.qp
+    z = qp.solution  # the whole decision vector: states x(1..H), then inputs u(0..H-1)
+    assert not res.fallback
+    np.testing.assert_array_equal(res.inputs.ravel(), z[-2 * ctrl.horizon:])
     d, v = qp.duals(), qp.vectors
     # Stationarity: P z + c + A'y + G'(z_u - z_l) + (z_bu - z_bl) = 0.
     grad = qp.p @ z + v["c"] + qp.a.T @ d["y"] + qp.g.T @ (d["z_u"] - d["z_l"]) + (d["z_bu"] - d["z_bl"])
