@@ -24,10 +24,12 @@ Figures:
 - **memory**: each agent's resident set (``rss_bytes`` of its telemetry, the largest seen).
 - **CPU share**: each agent's process CPU time over the measured steps divided by their wall
   time (``cpu_time_s`` of its telemetry), in % of one core.
-
-- **floor**: the same agents' own work in one process (no transport; SDMPC the five in series,
-  IDMPC the slowest robot) plus the critical path's hops at the idle two-process hop time
-  measured in the same session: the step time with one core per agent.
+- **in-process compute** (:func:`compute_floor`): the same agents in one process, lockstep on
+  the in-memory hub, only the work that cannot overlap with one core per agent (SDMPC: each
+  robot from having its predecessors' plans to publishing its own, the last to its command;
+  IDMPC: the slowest robot per round).
+- **floor**: that compute plus the critical path's hops (:func:`critical_hops`) at the idle
+  two-process hop time measured in the same session: the step time with one core per agent.
 
 The listener takes its samples in batches (its main thread waits on nothing), so that the
 measurement adds as little load as it can to the two cores the swarm runs on.
@@ -264,8 +266,14 @@ def run_once(scheme: str, iterations: int | None, duration_s: float, workdir: Pa
 def compute_floor(scheme: str, iterations: int | None, duration_s: float, workdir: Path) -> dict:
     """Each agent's own step work without transport: the same nodes in one process, lockstep on
     the in-memory hub (:mod:`palanquin.runner`'s loop), every resumption of every agent's step
-    generator timed. SDMPC's critical path has the five in series (their sum); IDMPC's, with one
-    core per robot, the slowest robot's."""
+    generator timed, and when in it each plan, iterate and command is published.
+
+    ``agent_step_ms``: a whole robot-step (every resumption). ``critical_path_compute_ms``: the
+    compute on the critical path with one core per agent, i.e. only what cannot overlap:
+    SDMPC, for each robot in the order, from the resumption that had its predecessors' plans to
+    its plan being published (the last robot: to its command); IDMPC, per round, the slowest
+    robot from its resumption to its iterate (the last round: to its command).
+    """
     from agent.node import AgentNode
     from palanquin.bus import MemoryHub
     from palanquin.runner import drive_lockstep
@@ -278,11 +286,21 @@ def compute_floor(scheme: str, iterations: int | None, duration_s: float, workdi
     decoder = Decoder.for_fleet(fleet)
     world = SimNode(scenario, hub.connect(decoder))
     agents = [AgentNode(fleet, rid, hub.connect(decoder), lockstep=True) for rid in fleet.ids]
-    per_step = np.zeros((int(round(duration_s / TS_S)), fleet.n))
+    steps = int(round(duration_s / TS_S))
+    per_step = np.zeros((steps, fleet.n))
+    # marks[k][i]: (what, t) in order: ("resume", t) at every resumption, (key kind, t) at publishes
+    marks: list[list[list[tuple[str, float]]]] = [[[] for _ in agents] for _ in range(steps)]
+    now = {"k": 0}
+    for i, a in enumerate(agents):
+        def publish(key, msg, _pub=a.bus.publish, _i=i):
+            _pub(key, msg)
+            marks[now["k"]][_i].append((key.rsplit("/", 1)[-1], time.perf_counter()))
+        a.bus.publish = publish
 
     def timed(gen, k: int, i: int):
         while True:
             t0 = time.perf_counter()
+            marks[k][i].append(("resume", t0))
             try:
                 wait = next(gen)
             except StopIteration as done:
@@ -291,7 +309,20 @@ def compute_floor(scheme: str, iterations: int | None, duration_s: float, workdi
             per_step[k, i] += time.perf_counter() - t0
             yield wait
 
-    for k in range(per_step.shape[0]):
+    def since_resume(events: list[tuple[str, float]], kind: str, nth: int = 0) -> float:
+        """Time from the latest resumption to the nth publish of ``kind``."""
+        seen, t_resume = 0, events[0][1]
+        for what, t in events:
+            if what == "resume":
+                t_resume = t
+            elif what == kind:
+                if seen == nth:
+                    return t - t_resume
+                seen += 1
+        raise RuntimeError(f"no {kind} #{nth} published")
+
+    for k in range(steps):
+        now["k"] = k
         hub.set_step(k)
         world.publish_frame()
         frames = [a.latest_pose() for a in agents]
@@ -300,22 +331,39 @@ def compute_floor(scheme: str, iterations: int | None, duration_s: float, workdi
     for a in agents:
         a.close()
     world.close()
+    path = []
+    for k in range(WARMUP_STEPS, steps):
+        m = marks[k]
+        if scheme == "sdmpc":
+            order = fleet.sdmpc_order()
+            chain = sum(since_resume(m[i], "plan") for i in order[:-1])
+            path.append(chain + since_resume(m[order[-1]], "cmd"))
+        elif scheme == "idmpc":
+            robots = range(fleet.n)
+            rounds = sum(max(since_resume(m[i], "iterate", r) for i in robots) for r in range(iterations - 1))
+            path.append(rounds + max(since_resume(m[i], "cmd") for i in robots))
+        else:
+            path.append(max(since_resume(m[i], "cmd") for i in range(fleet.n)))
     work = per_step[WARMUP_STEPS:]
-    path = work.sum(axis=1) if scheme == "sdmpc" else work.max(axis=1)
-    return {"agent_step_ms": _stats_ms(list(work.ravel())), "critical_path_compute_ms": _stats_ms(list(path))}
+    return {"agent_step_ms": _stats_ms(list(work.ravel())), "critical_path_compute_ms": _stats_ms(path)}
 
 
-# Hops on the critical path, pose frame capture -> the last command published: the frame, then
-# SDMPC four plans in sequence; IDMPC one exchange of iterates (the command follows the own
-# final iterate at once, the last exchange is for the next step's candidates).
-CRITICAL_HOPS = {"sdmpc": 5, "idmpc": 2, "central": 1}
+def critical_hops(scheme: str, iterations: int | None, n_robots: int) -> int:
+    """Hops on the critical path, pose frame capture -> the last command published: the frame,
+    then SDMPC the N - 1 plans in sequence; IDMPC one exchange of iterates per round but the
+    last (the command follows the own final iterate at once)."""
+    if scheme == "sdmpc":
+        return n_robots
+    if scheme == "idmpc":
+        return iterations
+    return 1
 
 
 def bench_runtime(schemes: tuple[str, ...] = ("sdmpc", "idmpc"), duration_s: float = 30.0) -> dict:
     """Both schemes (IDMPC with n_max = 2), one run each; machine and date attached.
 
     Each run also gets its *floor* on this host: the in-process critical-path compute plus
-    ``CRITICAL_HOPS`` idle Zenoh hops (a Plan-sized probe between two otherwise idle
+    :func:`critical_hops` idle Zenoh hops (a Plan-sized probe between two otherwise idle
     processes, measured in the same session): what the step would take if the processes did
     not share two cores, i.e. with one core per agent as on the robots.
     """
@@ -330,7 +378,7 @@ def bench_runtime(schemes: tuple[str, ...] = ("sdmpc", "idmpc"), duration_s: flo
             run = run_once(scheme, iterations, duration_s, Path(d))
             run["in_process"] = compute_floor(scheme, iterations, duration_s, Path(d))
             compute_ms = run["in_process"]["critical_path_compute_ms"]["median"]
-            run["floor_ms"] = compute_ms + CRITICAL_HOPS[scheme] * hop_ms
+            run["floor_ms"] = compute_ms + critical_hops(scheme, iterations, run["robots"]) * hop_ms
             out["runs"].append(run)
     return out
 
