@@ -76,7 +76,8 @@ def convex_hull(points_m: np.ndarray, eps: float = EPS_M) -> np.ndarray:
     p = _points(points_m, "points_m")
     if len(p) == 0:
         raise ValueError("points_m: at least one point needed")
-    p = np.unique(p, axis=0)  # sorted by x, then y
+    p = p[np.lexsort((p[:, 1], p[:, 0]))]  # sorted by x, then y (np.unique(axis=0) is 10x slower)
+    p = p[np.concatenate([[True], np.any(p[1:] != p[:-1], axis=1)])]  # exact duplicates out
     if len(p) <= 2:
         return p
 

@@ -134,37 +134,27 @@ class SdmpcController:
         self.cost_steps = np.arange(1, h)
         # Cost (7) on positions k = 1..H-1: r_i enters every term with a constant factor.
         w = self.q_com / n**2 + ((1 - 1 / n) ** 2 + (n - 1) / n**2) * self.q_form
-        p = sparse.lil_matrix((nx + 2 * h, nx + 2 * h))
-        w2, r2 = 2.0 * w, 2.0 * self.r  # (2, 2) each
-        for k in self.cost_steps:
-            i = 4 * (k - 1)
-            p[i : i + 2, i : i + 2] = w2
-        for k in range(h):
-            j = nx + 2 * k
-            p[j : j + 2, j : j + 2] = r2
+        pos_block = np.zeros((4, 4))
+        pos_block[0:2, 0:2] = 2.0 * w  # x(k) = [r; v]: only r is weighted
+        eye_h, none = sparse.identity(h), sparse.csc_matrix
+        p = sparse.block_diag([sparse.kron(sparse.identity(h - 1), pos_block), none((4, 4)),
+                               sparse.kron(eye_h, 2.0 * self.r)], format="csc")
         # Equalities: x(k+1) - A x(k) - B u(k) = 0 (k = 0: x(1) - B u(0) = A x0); v(H) = 0.
-        a_eq = sparse.lil_matrix((nx + 2, nx + 2 * h))
-        for k in range(h):
-            r = 4 * k
-            a_eq[r : r + 4, r : r + 4] = np.eye(4)
-            if k > 0:
-                a_eq[r : r + 4, r - 4 : r] = -self.a
-            a_eq[r : r + 4, nx + 2 * k : nx + 2 * k + 2] = -self.b
-        a_eq[nx : nx + 2, nx - 2 : nx] = np.eye(2)
+        below = sparse.eye(h, k=-1)  # step k's row refers to step k-1's state / input
+        dynamics = sparse.hstack([sparse.identity(nx) - sparse.kron(below, self.a),
+                                  -sparse.kron(eye_h, self.b)])
+        v_h = sparse.hstack([none((2, nx - 2)), sparse.identity(2), none((2, 2 * h))])
+        a_eq = sparse.vstack([dynamics, v_h], format="csc")
         self._b = np.zeros(nx + 2)
         # Rate rows: u(k) - u(k-1) in [-Δu_max, Δu_max]; k = 0 against the input applied last.
-        g = sparse.lil_matrix((2 * h, nx + 2 * h))
-        for k in range(h):
-            g[2 * k : 2 * k + 2, nx + 2 * k : nx + 2 * k + 2] = np.eye(2)
-            if k > 0:
-                g[2 * k : 2 * k + 2, nx + 2 * k - 2 : nx + 2 * k] = -np.eye(2)
+        g = sparse.hstack([none((2 * h, nx)), sparse.kron(eye_h - below, np.eye(2))], format="csc")
         # Simple bounds: |u|_inf <= u_max; |v(k)|_inf <= v_max for k = h..H-1.
         self.v_steps = np.arange(max(cfg.v_bound_from, 1), h)
         x_l, x_u = np.full(nx + 2 * h, -np.inf), np.full(nx + 2 * h, np.inf)
         x_l[nx:], x_u[nx:] = -self.u_max, self.u_max
         vel = (4 * (self.v_steps - 1)[:, None] + np.arange(2, 4)).ravel()
         x_l[vel], x_u[vel] = -self.v_max, self.v_max
-        self.qp = SparseQP(p.tocsc(), a_eq.tocsc(), g.tocsc(), ctrl.solver, x_l=x_l, x_u=x_u)
+        self.qp = SparseQP(p, a_eq, g, ctrl.solver, x_l=x_l, x_u=x_u)
         # Bound vectors updated in place: only the first rate row changes from step to step.
         self._h_l = np.full(2 * h, -self.du_max)
         self._h_u = np.full(2 * h, self.du_max)
