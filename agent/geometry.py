@@ -27,9 +27,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 EPS_M = 1e-9  # [m] geometric tolerance; coordinates are O(100 m), doubles resolve ~1e-14 m
 
@@ -426,6 +423,12 @@ def farthest_split(points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]
 
 def cluster_points(points_m: np.ndarray, radius_m: float) -> list[np.ndarray]:
     """Connected components of the graph 'closer than radius_m'; list of (M_c, 2) arrays."""
+    # scipy's graph and tree modules load here, not with the module: every configuration
+    # loader imports this module (through the navigation settings), most never cluster.
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
     p = _points(points_m, "points_m")
     if len(p) == 0:
         return []

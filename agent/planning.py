@@ -22,8 +22,6 @@ from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import dijkstra
 
 from agent.geometry import (
     EPS_M,
@@ -305,6 +303,9 @@ def plan(
     i, j, length = i[tangent], j[tangent], length[tangent]
     visible = ~obs.blocked(nodes[i], nodes[j], eps)
     i, j, length = i[visible], j[visible], length[visible]
+    from scipy.sparse import coo_matrix  # loaded on the first plan, not with every configuration
+    from scipy.sparse.csgraph import dijkstra
+
     graph = coo_matrix((length, (i, j)), shape=(n, n)).tocsr()
     dist, pred = dijkstra(graph, directed=False, indices=0, return_predecessors=True)
     if not np.isfinite(dist[1]):
