@@ -301,23 +301,25 @@ def circumscribing_polygon(radius_m: float, sides: int = 8) -> np.ndarray:
     return (radius_m / np.cos(np.pi / sides)) * np.stack([np.cos(ang), np.sin(ang)], axis=1)
 
 
-def minkowski_sum_convex(p_m: np.ndarray, q_m: np.ndarray, eps: float = EPS_M) -> np.ndarray:
+def minkowski_sum_convex(p_m: np.ndarray, q_m: np.ndarray, eps: float = EPS_M, *,
+                         hulls: bool = False) -> np.ndarray:
     """Minkowski sum of two convex point sets, (K, 2) CCW.
 
     For two convex CCW polygons (as :func:`convex_hull` returns them) the edges of the sum are
     the edges of both, merged by angle, starting from the sum of their lowest vertices
     (O(n + m)); collinear vertices (turn within eps) are dropped. Anything else (points,
-    segments, unordered sets) falls back to the hull of all pairwise sums.
+    segments, unordered sets) falls back to the hull of all pairwise sums. ``hulls=True``: both
+    are outputs of :func:`convex_hull`, so the convexity check is skipped.
     """
     p = _points(p_m, "p_m")
     q = _points(q_m, "q_m")
-    if len(p) < 3 or len(q) < 3 or not (is_convex_ccw(p) and is_convex_ccw(q)):
+    if len(p) < 3 or len(q) < 3 or not (hulls or (is_convex_ccw(p) and is_convex_ccw(q))):
         return convex_hull((p[:, None, :] + q[None, :, :]).reshape(-1, 2))
 
     def edges_from_lowest(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         i = int(np.lexsort((v[:, 0], v[:, 1]))[0])  # lowest, then leftmost
-        v = np.roll(v, -i, axis=0)
-        return v[0], np.roll(v, -1, axis=0) - v
+        v = np.concatenate([v[i:], v[:i]])
+        return v[0], np.concatenate([v[1:], v[:1]]) - v
 
     p0, ep = edges_from_lowest(p)
     q0, eq = edges_from_lowest(q)
@@ -326,8 +328,8 @@ def minkowski_sum_convex(p_m: np.ndarray, q_m: np.ndarray, eps: float = EPS_M) -
     e = e[np.argsort(ang, kind="stable")]
     verts = p0 + q0 + np.concatenate([np.zeros((1, 2)), np.cumsum(e[:-1], axis=0)])
     # drop vertices where the boundary does not turn left by more than eps
-    e_in = verts - np.roll(verts, 1, axis=0)
-    e_out = np.roll(verts, -1, axis=0) - verts
+    e_out = np.concatenate([verts[1:], verts[:1]]) - verts
+    e_in = np.concatenate([e_out[-1:], e_out[:-1]])
     n_in, n_out = np.hypot(*e_in.T), np.hypot(*e_out.T)
     keep = (n_out > eps) & (cross2(e_in, e_out) > eps * np.maximum(n_in, 1e-300))
     return verts[keep]

@@ -130,6 +130,7 @@ def expand_all(
         if shape.ndim != 2 or shape.shape[1] != 2 or not np.all(np.isfinite(shape)):
             raise ValueError(f"clearance_m: expected a radius or a finite (F, 2) footprint, got {shape}")
     out = []
+    neg_hull = None  # the reflected footprint's hull: the same for every polygon of the call
     for k, poly in enumerate(polygons_m):
         p = np.asarray(poly, dtype=float)
         if p.ndim != 2 or p.shape[1] != 2:
@@ -138,7 +139,9 @@ def expand_all(
         e = _EXPANDED.get(key)
         if e is None:
             if shape is not None:
-                e = minkowski_sum_convex(convex_hull(p), convex_hull(-shape))
+                if neg_hull is None:
+                    neg_hull = convex_hull(-shape)
+                e = minkowski_sum_convex(convex_hull(p), neg_hull, hulls=True)
             else:
                 e = expand_polygon(p, float(clearance_m), sides)
             e.setflags(write=False)
