@@ -300,23 +300,23 @@ class AgentNode:
                 # may arrive after frame k; Algorithm 1 shifts exactly those, so wait for them.
                 yield Wait(previous_in, None, tuple(self.plans[j] for j in after))
 
-            def missing() -> list[int]:
+            def plans_missing() -> list[int]:
                 return [j for j in before if core.plans.get(j) is None or core.plans[j].k != frame.k]
 
             def plans_in() -> bool:
                 self._take_plans()
-                return not missing()
+                return not plans_missing()
 
             def last_missing() -> tuple[Subscription, ...]:
                 # The robots before us publish in order: sleep on the latest one not yet in.
-                late = missing()
+                late = plans_missing()
                 return (self.plans[late[-1]],) if late else ()
 
             if before and not plans_in():
                 t_w = self.bus.now_s()
                 yield Wait(plans_in, self._deadline(t_start, pos / self.n), last_missing)
                 wait_s += self.bus.now_s() - t_w
-                late = missing()
+                late = plans_missing()
                 if late:
                     c.deadline_misses += 1
                     c.candidates_used += len(late)
