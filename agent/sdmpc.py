@@ -17,8 +17,8 @@ bounds on z, the rate bounds are H two-row differences, and the cost is block di
 1/N, 1-1/N, -1/N). P, the constraint matrices and PIQP's sparse factorisation pattern are built
 once in :meth:`SdmpcController.__init__`; a step only computes c, A x(t) and the first rate
 bounds. (The condensed form, U alone with dense matrices, solves the same problem; on 40 inputs
-with 78 dense constraint rows PIQP's dense solver took 1.7x as long.) The k = t term of (7)
-does not depend on z and is dropped.
+with 78 dense constraint rows PIQP's dense solver took 1.4x as long, 561 vs 396 us at H = 20.)
+The k = t term of (7) does not depend on z and is dropped.
 """
 
 from __future__ import annotations
