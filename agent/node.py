@@ -38,6 +38,7 @@ from palanquin.bus import Bus, Subscription
 from palanquin.config.fleet import FleetConfig
 from palanquin.messages import Command, CommandMode, Iterate, Map, Path, Plan, PoseFrame, Scan, Telemetry
 from palanquin.messages import Reference as ReferenceMsg
+from palanquin.wire import Reason
 
 
 @dataclass
@@ -156,6 +157,8 @@ class AgentNode:
             for r in sub.take():
                 if isinstance(r.msg, Plan) and r.msg.robot == j:
                     self.core.receive(r.msg)
+                else:  # another type, or another robot's plan on robot j's key
+                    self.bus.reject(Reason.BAD_HEADER)
 
     def _take_iterates(self) -> None:
         for j, sub in self.iterates.items():
@@ -163,6 +166,8 @@ class AgentNode:
                 it = r.msg
                 if isinstance(it, Iterate) and it.robot == j:
                     self._iterate_buffer[(it.k, it.iteration, it.robot)] = it
+                else:
+                    self.bus.reject(Reason.BAD_HEADER)
 
     def formation_complete(self) -> bool:
         """Every robot's agent token is present."""

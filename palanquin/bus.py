@@ -265,6 +265,11 @@ class Bus:
         with self._cond:
             self.stats.rejected[reason] += 1
 
+    def reject(self, reason: Reason) -> None:
+        """Count a message that decoded but cannot be used where it came (a plan of robot 3 on
+        robot 1's key): dropped like any malformed one, in ``stats.rejected``."""
+        self._count_rejected(reason)
+
 
 @dataclass(frozen=True)
 class Fault:
