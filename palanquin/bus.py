@@ -83,7 +83,7 @@ class Subscription:
             if not self.latest_only and len(self._queue) == self._queue.maxlen:
                 self.bus.stats.overflow += 1
             self._queue.append((key, data, recv_time_s))
-            if self.bus._armed[self]:  # wake the loop only if it waits for this subscription
+            if self in self.bus._armed:  # wake the loop only if it waits for this subscription
                 self.bus._cond.notify_all()
 
     def pending(self) -> bool:
@@ -140,7 +140,7 @@ class AliveWatch:
             else:
                 self._alive.discard(key)
             self._changed = True
-            if self.bus._armed[self]:
+            if self in self.bus._armed:
                 self.bus._cond.notify_all()
 
     def pending(self) -> bool:
@@ -186,8 +186,8 @@ class Bus:
         self.queue_depth = queue_depth
         self.stats = BusStats()
         self._cond = threading.Condition()
-        # What waiting threads wait for (under _cond): a sample for anything else is queued
-        # without waking anyone, so a loop wakes only for the data it can use now.
+        # What waiting threads wait for, with how many threads wait for it (under _cond): a
+        # sample for anything else is queued without waking anyone (see _arm).
         self._armed: Counter = Counter()
         self._seq: dict[str, int] = {}
 
@@ -264,6 +264,17 @@ class Bus:
     def _count_rejected(self, reason: Reason) -> None:
         with self._cond:
             self.stats.rejected[reason] += 1
+
+    def _arm(self, waitables: Sequence[Subscription | AliveWatch]) -> None:
+        """A thread starts waiting for ``waitables`` (call under ``_cond``)."""
+        self._armed.update(waitables)
+
+    def _disarm(self, waitables: Sequence[Subscription | AliveWatch]) -> None:
+        """It stopped waiting (under ``_cond``); entries at zero go, so closed ones are not kept."""
+        self._armed.subtract(waitables)
+        for w in waitables:
+            if self._armed[w] <= 0:
+                self._armed.pop(w, None)
 
     def reject(self, reason: Reason) -> None:
         """Count a message that decoded but cannot be used where it came (a plan of robot 3 on

@@ -157,7 +157,7 @@ class ZenohBus(Bus):
             return any(w.pending() for w in waitables)
 
         with self._cond:
-            self._armed.update(waitables)
+            self._arm(waitables)
             try:
                 while not ready():
                     remaining = deadline_s - time.monotonic()
@@ -166,7 +166,7 @@ class ZenohBus(Bus):
                     self._cond.wait(remaining)
                 return True
             finally:
-                self._armed.subtract(waitables)
+                self._disarm(waitables)
 
     # -- liveliness ------------------------------------------------------------------------
     def declare_token(self, key: str) -> Token:
