@@ -379,6 +379,7 @@ def _serve(scenario, bus, lockstep, duration_s, out, start_timeout_s, stop, want
     for k in range(steps):
         if stop.is_set():
             break
+        advanced = False
         if lockstep:
             if render is None:
                 node.clock_offset_s = bus.wall_s() - node.sim.t_s  # stamp frames when they are sent
@@ -395,15 +396,13 @@ def _serve(scenario, bus, lockstep, duration_s, out, start_timeout_s, stop, want
             # hold): advance now, so frame k+1 leaves at its instant like a camera's, instead of
             # one physics step late. REST-driven robots move by what their driver sends until
             # the boundary, so they advance at the boundary.
-            advanced = False
             while bus.now_s() < step_end and not stop.is_set():
                 if node.commands_in() and not advanced and not links:
                     node.advance()
                     advanced = True
                 bus.wait([node.commands], step_end)
-            if advanced:
-                continue
-        node.advance()
+        if not advanced:
+            node.advance()
     rest = rest_figures(apis)  # at the end of the last step, before the drivers are stopped
     result = node.result(time.perf_counter() - t_wall)
     summary = write_run(result, out)

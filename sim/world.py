@@ -51,14 +51,14 @@ class Obstacles:
     def inside(self, points_m: np.ndarray) -> np.ndarray:
         """(n, n_obstacles) bool: point strictly inside each polygon (crossing number)."""
         p = np.asarray(points_m, dtype=float)
+        if len(self.polygons) == 0:
+            return np.zeros((len(p), 0), bool)
         y0, y1 = self.starts[:, 1], self.ends[:, 1]
         py = p[:, 1:2]
         straddle = (y0 <= py) != (y1 <= py)  # half-open rule: a vertex is counted once
         with np.errstate(divide="ignore", invalid="ignore"):
             x_cross = self.starts[:, 0] + (py - y0) * self.edges[:, 0] / (y1 - y0)
         crossing = straddle & (p[:, 0:1] < x_cross)
-        if len(self.polygons) == 0:
-            return np.zeros((len(p), 0), bool)
         counts = np.add.reduceat(crossing.astype(int), self._first, axis=1)
         return counts % 2 == 1
 
