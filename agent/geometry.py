@@ -301,19 +301,17 @@ def circumscribing_polygon(radius_m: float, sides: int = 8) -> np.ndarray:
     return (radius_m / np.cos(np.pi / sides)) * np.stack([np.cos(ang), np.sin(ang)], axis=1)
 
 
-def minkowski_sum_convex(p_m: np.ndarray, q_m: np.ndarray, eps: float = EPS_M, *,
-                         hulls: bool = False) -> np.ndarray:
+def minkowski_sum_convex(p_m: np.ndarray, q_m: np.ndarray, eps: float = EPS_M) -> np.ndarray:
     """Minkowski sum of two convex point sets, (K, 2) CCW.
 
     For two convex CCW polygons (as :func:`convex_hull` returns them) the edges of the sum are
     the edges of both, merged by angle, starting from the sum of their lowest vertices
     (O(n + m)); collinear vertices (turn within eps) are dropped. Anything else (points,
-    segments, unordered sets) falls back to the hull of all pairwise sums. ``hulls=True``: both
-    are outputs of :func:`convex_hull`, so the convexity check is skipped.
+    segments, unordered sets) falls back to the hull of all pairwise sums.
     """
     p = _points(p_m, "p_m")
     q = _points(q_m, "q_m")
-    if len(p) < 3 or len(q) < 3 or not (hulls or (is_convex_ccw(p) and is_convex_ccw(q))):
+    if len(p) < 3 or len(q) < 3 or not (is_convex_ccw(p) and is_convex_ccw(q)):
         return convex_hull((p[:, None, :] + q[None, :, :]).reshape(-1, 2))
 
     def edges_from_lowest(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

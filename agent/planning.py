@@ -141,7 +141,7 @@ def expand_all(
             if shape is not None:
                 if neg_hull is None:
                     neg_hull = convex_hull(-shape)
-                e = minkowski_sum_convex(convex_hull(p), neg_hull, hulls=True)
+                e = minkowski_sum_convex(convex_hull(p), neg_hull)
             else:
                 e = expand_polygon(p, float(clearance_m), sides)
             e.setflags(write=False)

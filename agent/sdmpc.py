@@ -124,14 +124,12 @@ class SdmpcController:
             phi[k + 1] = self.a @ phi[k]
             gam[k + 1] = self.a @ gam[k]
             gam[k + 1][:, 2 * k : 2 * k + 2] += self.b
-        self.phi, self.gam = phi, gam
         self._phi_flat = phi.reshape(-1, 4)  # (4(H+1), 4)
         self._gam_flat = gam.reshape(-1, 2 * h)  # (4(H+1), 2H)
 
         # z = [x(1..H) (4H), u(0..H-1) (2H)]; x(k) at 4(k-1), u(k) at 4H + 2k.
         nx = 4 * h
         self._nx = nx
-        self.cost_steps = np.arange(1, h)
         # Cost (7) on positions k = 1..H-1: r_i enters every term with a constant factor.
         w = self.q_com / n**2 + ((1 - 1 / n) ** 2 + (n - 1) / n**2) * self.q_form
         pos_block = np.zeros((4, 4))
@@ -202,7 +200,7 @@ class SdmpcController:
         reference.check(self.horizon, self.n)
         self._h_l[0:2] = u_prev - self.du_max
         self._h_u[0:2] = u_prev + self.du_max
-        self._b[0:4] = self.a @ x0
+        np.matmul(self.a, x0, out=self._b[0:4])
         c = self.linear_term(x0, assumed, reference)
         res = self.qp.solve(c=c, b=self._b, h_l=self._h_l, h_u=self._h_u)
         if res.ok:
