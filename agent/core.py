@@ -2,7 +2,7 @@
 
 These classes wrap the controllers of :mod:`agent.sdmpc` and :mod:`agent.idmpc` with the
 bookkeeping of Algorithms 1 and 2 — which plans and iterates have arrived, the last applied
-input, the conversion of a solution into a :class:`~palanquin.messages.Command`. They do no
+input, the conversion of a solution into a :class:`~contract.messages.Command`. They do no
 I/O: the in-process runner and the Zenoh service loop both drive them, which is why the two
 produce the same trajectories.
 """
@@ -17,8 +17,8 @@ from agent.formation_model import FormationModel
 from agent.idmpc import CentralController, IdmpcController
 from agent.reference import Reference
 from agent.sdmpc import SdmpcController, assumed_positions
-from palanquin.config.fleet import FleetConfig
-from palanquin.messages import Command, CommandMode, Iterate, Plan, PoseFrame
+from contract.config.fleet import FleetConfig
+from contract.messages import Command, CommandMode, Iterate, Plan, PoseFrame
 
 
 @dataclass(frozen=True)

@@ -18,110 +18,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agent.geometry import (
+from contract.config.navigation import ScalingConfig
+from contract.geometry import (
     circumscribing_polygon,
-    convex_hull,
-    depth_in_convex,
-    distance_to_convex,
     minkowski_sum_convex,
 )
-
-
-def _offsets(offsets_m: np.ndarray) -> np.ndarray:
-    r = np.asarray(offsets_m, dtype=float)
-    if r.ndim != 2 or r.shape[1] != 2 or len(r) < 1:
-        raise ValueError(f"offsets_m: expected shape (N, 2), got {r.shape}")
-    if not np.all(np.isfinite(r)):
-        raise ValueError("offsets_m: contains non-finite values")
-    return r
-
-
-def minimum_supported_scale(
-    offsets_m: np.ndarray,
-    plate_half_extents_m: np.ndarray,
-    *,
-    contact_radius_m: float = 0.0,
-    edge_margin_m: float = 0.0,
-    support_margin_m: float = 0.0,
-    max_overhang_m: float | None = None,
-) -> float:
-    """Smallest scale s in (0, 1] at which the plate stays supported.
-
-    The plate (centre at the formation's centre of mass, half-extents (a, b)) rests on contacts
-    at s r_i^Δ, each a disc of ``contact_radius_m``. Conditions, for all s in [s_min, 1]:
-
-    (a) contacts inside the footprint with a margin: |s r_ix| + rho <= a - m, |s r_iy| + rho <= b - m
-        (tightest at s = 1; a ValueError if the nominal formation already violates it);
-    (b) the plate's centre inside the contacts' hull by ``support_margin_m``: the hull scales
-        with s, so s * depth0 >= margin, s >= margin / depth0;
-    (c) optionally, no footprint corner farther than ``max_overhang_m`` from the contacts' hull
-        (the distance falls monotonically with s: solved by bisection).
-
-    Parameters
-    ----------
-    offsets_m : (N, 2)
-    plate_half_extents_m : (2,)
-
-    Returns
-    -------
-    float : the smallest admissible scale.
-    """
-    r = _offsets(offsets_m)
-    half = np.asarray(plate_half_extents_m, dtype=float)
-    if half.shape != (2,) or not np.all(half > 0.0):
-        raise ValueError(f"plate_half_extents_m: expected 2 positive values, got {half}")
-    # (a) at s = 1
-    reach = np.max(np.abs(r), axis=0) + contact_radius_m
-    if np.any(reach > half - edge_margin_m + 1e-12):
-        raise ValueError(
-            f"offsets_m: contacts reach {reach} beyond the plate's half-extents {half} "
-            f"less the margin {edge_margin_m} m"
-        )
-    s_min = 1e-6
-    hull = convex_hull(r)
-    if support_margin_m > 0.0:
-        depth0 = float(depth_in_convex(np.zeros((1, 2)), hull)[0]) if len(hull) >= 3 else 0.0
-        if depth0 <= 0.0:
-            raise ValueError("offsets_m: the plate's centre is not inside the contacts' hull")
-        s_min = max(s_min, support_margin_m / depth0)
-    if max_overhang_m is not None:
-        corners = half * np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], dtype=float)
-
-        def overhang(s: float) -> float:
-            return float(np.max(distance_to_convex(corners, s * hull)))
-
-        if overhang(1.0) > max_overhang_m:
-            raise ValueError(f"max_overhang_m: the nominal formation overhangs {overhang(1.0):.3f} m")
-        lo, hi = s_min, 1.0
-        if overhang(lo) > max_overhang_m:
-            for _ in range(60):
-                mid = 0.5 * (lo + hi)
-                lo, hi = (lo, mid) if overhang(mid) <= max_overhang_m else (mid, hi)
-            s_min = hi
-    return float(min(s_min, 1.0))
-
-
-@dataclass(frozen=True)
-class ScalingConfig:
-    """Parameters of :class:`FormationScaler`."""
-
-    min_scale: float = 0.6  # smallest scale of r_i^Δ (checked against plate support)
-    rate_per_s: float = 0.05  # max |ds/dt|: 1 -> 0.6 in 8 s, slow enough for friction
-    accel_per_s2: float = 0.05  # max |d2s/dt2|: the shrinking starts and stops smoothly
-    shrink_below_m: float = 0.5  # a measurement closer than this shrinks the formation
-    grow_above_m: float = 0.8  # all measurements farther than this (hysteresis) ...
-    hold_s: float = 2.0  # ... for this long let it grow back
-
-    def __post_init__(self) -> None:
-        if not 0.0 < self.min_scale <= 1.0:
-            raise ValueError(f"min_scale: expected in (0, 1], got {self.min_scale}")
-        for name in ("rate_per_s", "accel_per_s2", "shrink_below_m"):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name}: expected > 0, got {getattr(self, name)}")
-        if self.grow_above_m < self.shrink_below_m:
-            raise ValueError(f"grow_above_m: expected >= shrink_below_m, got {self.grow_above_m}")
-        if self.hold_s < 0.0:
-            raise ValueError(f"hold_s: expected >= 0, got {self.hold_s}")
+from contract.support import _offsets, minimum_supported_scale  # noqa: F401 (re-exported)
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from agent.reference import Reference
-from palanquin.config.fleet import FleetConfig
+from contract.config.fleet import FleetConfig
 
 
 def formation_input_matrix(n: int) -> np.ndarray:

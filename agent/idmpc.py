@@ -24,8 +24,8 @@ import numpy as np
 from agent.formation_model import FormationModel, shift_sequence
 from agent.qp import DenseQP
 from agent.reference import Reference
-from palanquin.config.fleet import FleetConfig
-from palanquin.messages import Iterate
+from contract.config.fleet import FleetConfig
+from contract.messages import Iterate
 
 
 @dataclass(frozen=True)

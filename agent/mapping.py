@@ -10,7 +10,7 @@ convex ones. Per scan, :meth:`Map.update`:
 3. cuts each cluster into convex pieces: a cluster is one piece if its points lie within
    ``line_tolerance_m`` of a segment, or, when the sensor position is given, if no ray from the
    sensor to a measured point crosses its hull (the sensor saw it from outside, e.g. the convex
-   corner of a box); otherwise it is split at its corner (:func:`agent.geometry.farthest_split`)
+   corner of a box); otherwise it is split at its corner (:func:`contract.geometry.farthest_split`)
    and the halves are cut again. Each piece is the hull of its points expanded by ``pad_m``;
 4. merges each piece with known polygons within ``merge_distance_m`` when no ray of this scan
    crosses the merged hull and the hull either adds little area that neither covered
@@ -23,16 +23,15 @@ convex ones. Per scan, :meth:`Map.update`:
 A polygon may fall short of the true surface by at most ``absorb_m`` plus the noise (points that
 close are absorbed); add that to the planning margin. Every polygon is convex, counter-clockwise,
 with at most ``max_vertices`` vertices (reduced by enclosing, never by cutting:
-:func:`agent.geometry.remove_vertex_enclosing`).
+:func:`contract.geometry.remove_vertex_enclosing`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
-from agent.geometry import (
+from contract.config.navigation import MappingConfig
+from contract.geometry import (
     EPS_M,
     cluster_points,
     convex_distance,
@@ -46,36 +45,6 @@ from agent.geometry import (
     remove_vertex_enclosing,
     segments_enter_convex,
 )
-
-
-@dataclass(frozen=True)
-class MappingConfig:
-    """Parameters of :class:`Map` (lengths in metres)."""
-
-    cluster_radius_m: float = 0.25  # neighbouring scan points of one surface are closer than this
-    line_tolerance_m: float = 0.04  # a straight piece deviates at most this from its chord
-    pad_m: float = 0.03  # thickness added around measured points (>= sensor noise, 3 sigma)
-    absorb_m: float = 0.03  # points this close to a known polygon add nothing (>= noise)
-    merge_distance_m: float = 0.25  # pieces this close to a known polygon may merge with it
-    merge_deficit_m2: float = 0.02  # area a merge may add that neither polygon covered
-    min_points: int = 2  # clusters with fewer points are outliers
-    max_vertices: int = 12  # vertex budget per polygon (keeps the visibility graph small)
-    pad_sides: int = 8  # sides of the padding polygon
-    free_cell_m: float = 0.1  # cell of the seen-free memory; 0 disables it
-
-    def __post_init__(self) -> None:
-        for name in ("cluster_radius_m", "line_tolerance_m", "merge_distance_m"):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name}: expected > 0, got {getattr(self, name)}")
-        for name in ("pad_m", "absorb_m", "merge_deficit_m2", "free_cell_m"):
-            if not getattr(self, name) >= 0.0:
-                raise ValueError(f"{name}: expected >= 0, got {getattr(self, name)}")
-        if self.pad_m <= 0.0:
-            raise ValueError("pad_m: expected > 0 (pieces need an interior)")
-        if self.min_points < 1:
-            raise ValueError(f"min_points: expected >= 1, got {self.min_points}")
-        if self.max_vertices < 4:
-            raise ValueError(f"max_vertices: expected >= 4, got {self.max_vertices}")
 
 
 class Map:
@@ -286,7 +255,7 @@ def scan_to_world(
     teammates_m: np.ndarray | None = None,
     teammate_radius_m: float = 0.0,
 ) -> np.ndarray:
-    """Obstacle points (M, 2) in the world frame from one scan (``palanquin.messages.Scan``).
+    """Obstacle points (M, 2) in the world frame from one scan (``contract.messages.Scan``).
 
     Rays reporting nothing (range >= range_max_m, inf or nan) are dropped, and so are points on
     the other robots (within ``teammate_radius_m`` of a teammate's centre): teammates are not

@@ -23,9 +23,9 @@ from agent.formation import FormationScaler, footprint_m, formation_radius_m
 from agent.mapping import Map, scan_to_world
 from agent.planning import Replanner, free_arc_length
 from agent.timing import TrajectoryTimer
-from palanquin.config.fleet import FleetConfig
-from palanquin.config.navigation import NavigationConfig
-from palanquin.messages import Scan
+from contract.config.fleet import FleetConfig
+from contract.config.navigation import NavigationConfig
+from contract.messages import Scan
 
 
 @dataclass(frozen=True)

@@ -33,12 +33,12 @@ from agent.core import CentralAgent, IdmpcAgent, SdmpcAgent
 from agent.formation_model import FormationModel
 from agent.navigator import Navigator, closest_range_m
 from agent.reference import Reference
-from palanquin import keys
-from palanquin.bus import Bus, Subscription
-from palanquin.config.fleet import FleetConfig
-from palanquin.messages import Command, CommandMode, Iterate, Map, Path, Plan, PoseFrame, Scan, Telemetry
-from palanquin.messages import Reference as ReferenceMsg
-from palanquin.wire import Reason
+from contract import keys
+from contract.bus import Bus, Subscription
+from contract.config.fleet import FleetConfig
+from contract.messages import Command, CommandMode, Iterate, Map, Path, Plan, PoseFrame, Scan, Telemetry
+from contract.messages import Reference as ReferenceMsg
+from contract.wire import Reason
 
 
 @dataclass

@@ -10,7 +10,7 @@ Correctness rests on two facts and one rule:
 - Among convex polygonal obstacles, a shortest path is a polyline whose inner vertices are
   obstacle vertices (it bends only around convex corners), so the visibility graph contains it.
 - A segment is an edge of the graph iff it does not enter any expanded polygon deeper than
-  ``eps`` (:func:`agent.geometry.segments_enter_convex`). Grazing a vertex or running along an
+  ``eps`` (:func:`contract.geometry.segments_enter_convex`). Grazing a vertex or running along an
   edge is allowed; vertices lying inside another expanded polygon are not nodes.
 - :func:`path_blocked` uses a larger tolerance (``PATH_CHECK_EPS_M``) than planning, so a path is
   never reported blocked by the same map it was planned on.
@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agent.geometry import (
+from contract.geometry import (
     EPS_M,
     convex_hull,
     cross2,
@@ -116,7 +116,7 @@ def expand_all(
     ----------
     polygons_m : list of (K_i, 2)
     clearance_m : float or (F, 2)
-        A radius [m]: the polygon is offset by it (:func:`agent.geometry.expand_polygon`, with a
+        A radius [m]: the polygon is offset by it (:func:`contract.geometry.expand_polygon`, with a
         circumscribing ``sides``-gon). Or the footprint of the formation relative to its centre
         of mass, a convex point set (F, 2) [m] (:func:`agent.formation.footprint_m`): the
         polygon becomes the Minkowski sum polygon (+) (-footprint), exactly the centres of mass

@@ -21,7 +21,7 @@ import numpy as np
 import piqp
 from scipy import sparse
 
-from palanquin.config.fleet import SolverConfig
+from contract.config.fleet import SolverConfig
 
 
 @dataclass(frozen=True)

@@ -28,11 +28,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import sparse
 
-from agent.model import RobotModel
 from agent.qp import SparseQP
 from agent.reference import Reference
-from palanquin.config.fleet import FleetConfig
-from palanquin.messages import Plan
+from contract.config.fleet import FleetConfig
+from contract.messages import Plan
+from contract.model import RobotModel
 
 
 @dataclass(frozen=True)

@@ -16,11 +16,11 @@ from collections.abc import Generator
 import numpy as np
 
 from agent.node import AgentNode, Wait
-from palanquin import keys
-from palanquin.bus import Bus
-from palanquin.config.fleet import FleetConfig
-from palanquin.messages import Command, CommandMode
-from palanquin.sdnotify import Notifier
+from contract import keys
+from contract.bus import Bus
+from contract.config.fleet import FleetConfig
+from contract.messages import Command, CommandMode
+from contract.sdnotify import Notifier
 
 log = logging.getLogger("palanquin.agent")
 
@@ -51,7 +51,7 @@ def main(
     notifier: Notifier | None = None,
 ) -> int:
     """Serve robot ``robot_id`` until ``stop`` is set (or the simulator leaves, if asked)."""
-    from palanquin.latency.probe import ProbeResponder
+    from contract.probe import ProbeResponder
 
     notifier = notifier or Notifier()
     node = AgentNode(fleet, robot_id, bus, lockstep=lockstep)

@@ -21,39 +21,10 @@ curves, which are built with the same deceleration a, so they never ask for more
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from agent.planning import Path
-
-
-@dataclass(frozen=True)
-class TimingConfig:
-    """Parameters of :class:`TrajectoryTimer` (SI units)."""
-
-    v_max_m_s: float = 0.25  # COM reference speed cap, well inside the robots' 0.5 m/s
-    a_max_m_s2: float = 0.05  # reference acceleration; a tenth of u_max/M keeps plans smooth
-    v_corner_m_s: float = 0.05  # speed allowed at a right-angle (or sharper) corner
-    formation_error_m: float = 0.05  # e_f0: predicted formation error that halves the speed
-    tracking_error_m: float = 0.15  # e_t0: predicted tracking error that halves the speed
-    scale_rate_per_s: float = 0.05  # w0: scale rate that halves the speed
-    min_fraction: float = 0.1  # f_min: the reference never stalls on the error factor alone
-
-    def __post_init__(self) -> None:
-        for name in (
-            "v_max_m_s",
-            "a_max_m_s2",
-            "formation_error_m",
-            "tracking_error_m",
-            "scale_rate_per_s",
-        ):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name}: expected > 0, got {getattr(self, name)}")
-        if not 0.0 <= self.v_corner_m_s <= self.v_max_m_s:
-            raise ValueError(f"v_corner_m_s: expected in [0, v_max_m_s], got {self.v_corner_m_s}")
-        if not 0.0 < self.min_fraction <= 1.0:
-            raise ValueError(f"min_fraction: expected in (0, 1], got {self.min_fraction}")
+from contract.config.navigation import TimingConfig
 
 
 class TrajectoryTimer:
@@ -228,7 +199,7 @@ def path_from_config(section, name: str = "path") -> np.ndarray:
 
     Parameters
     ----------
-    section : palanquin.config.loader.Section
+    section : contract.config.loader.Section
     name : str
         The key holding the list, e.g. ``path: [[0, 0], [2, 0], [2, 3]]``.
 

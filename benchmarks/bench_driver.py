@@ -16,12 +16,12 @@ import time
 
 import numpy as np
 
-from palanquin import keys
-from palanquin.config.driver import DriverConfig
-from palanquin.config.network import NetworkConfig
-from palanquin.messages import Command, CommandMode
-from palanquin.wire import Decoder
-from palanquin.zenoh_bus import ZenohBus
+from contract import keys
+from contract.config.driver import DriverConfig
+from contract.config.network import NetworkConfig
+from contract.messages import Command, CommandMode
+from contract.wire import Decoder
+from contract.zenoh_bus import ZenohBus
 from robotino_driver.rest import RobotinoRest
 from robotino_driver.service import DriverService
 from sim.rest import FirstOrderRobot, RestEmulation

@@ -33,10 +33,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "localiza
 
 from loc_scenes import camera_model, floor_from_render, random_robots, renderer, true_intrinsics  # noqa: E402
 
+from contract.config.camera import CameraConfig  # noqa: E402
 from localization.detector import refine_corners_by_edges, to_gray  # noqa: E402
 from localization.service import Localizer, run  # noqa: E402
 from localization.sources import PushSource  # noqa: E402
-from palanquin.config.camera import CameraConfig  # noqa: E402
 
 MARKERS = np.arange(1, 6)
 
@@ -81,10 +81,10 @@ def throughput(loc: Localizer, images: list[np.ndarray], frames: int) -> dict:
 
 
 def latency(loc: Localizer, images: list[np.ndarray], frames: int, rate_hz: float) -> dict:
-    from palanquin import keys
-    from palanquin.config.network import NetworkConfig
-    from palanquin.wire import Decoder
-    from palanquin.zenoh_bus import ZenohBus
+    from contract import keys
+    from contract.config.network import NetworkConfig
+    from contract.wire import Decoder
+    from contract.zenoh_bus import ZenohBus
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

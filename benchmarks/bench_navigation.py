@@ -21,10 +21,10 @@ import time
 import numpy as np
 
 from agent.formation import FormationScaler, footprint_m
-from agent.geometry import expand_polygon
 from agent.mapping import Map
 from agent.planning import _EXPANDED, Path, free_arc_length, path_blocked, plan
 from agent.timing import TrajectoryTimer
+from contract.geometry import expand_polygon
 from tests.agent.rangescan import scan
 
 FIVE = np.array([[-0.8, 0.5], [-0.8, -0.5], [0.8, -0.5], [0.8, 0.5], [0.0, 0.0]])

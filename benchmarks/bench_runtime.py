@@ -57,12 +57,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from palanquin import keys  # noqa: E402
-from palanquin.config.network import NetworkConfig  # noqa: E402
-from palanquin.config.scenario import load_scenario  # noqa: E402
-from palanquin.messages import Command, PoseFrame, Telemetry  # noqa: E402
-from palanquin.wire import Decoder  # noqa: E402
-from palanquin.zenoh_bus import ZenohBus  # noqa: E402
+from contract import keys  # noqa: E402
+from contract.config.network import NetworkConfig  # noqa: E402
+from contract.config.scenario import load_scenario  # noqa: E402
+from contract.messages import Command, PoseFrame, Telemetry  # noqa: E402
+from contract.wire import Decoder  # noqa: E402
+from contract.zenoh_bus import ZenohBus  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PALANQUIN = (sys.executable, "-m", "palanquin.cli")
@@ -275,7 +275,7 @@ def compute_floor(scheme: str, iterations: int | None, duration_s: float, workdi
     robot from its resumption to its iterate (the last round: to its command).
     """
     from agent.node import AgentNode
-    from palanquin.bus import MemoryHub
+    from contract.bus import MemoryHub
     from palanquin.runner import drive_lockstep
     from sim.peer import SimNode
 

@@ -16,9 +16,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from palanquin.config.fleet import RobotSpec
-from palanquin.config.scenario import load_scenario
-from palanquin.messages import Command, CommandMode
+from contract.config.fleet import RobotSpec
+from contract.config.scenario import load_scenario
+from contract.messages import Command, CommandMode
 from sim.simulator import Simulator
 
 

@@ -22,8 +22,8 @@ from agent.idmpc import IdmpcController
 from agent.qp import DenseQP
 from agent.reference import Reference
 from agent.sdmpc import SdmpcController
-from palanquin.config.fleet import FleetConfig, RobotSpec
-from palanquin.config.scenario import load_scenario
+from contract.config.fleet import FleetConfig, RobotSpec
+from contract.config.scenario import load_scenario
 
 
 def fleet_for(n_robots: int, horizon: int) -> FleetConfig:

@@ -2,7 +2,7 @@
 
 Run: ``.venv/bin/python benchmarks/bench_wire.py [--hops 2000]``. Prints a markdown table.
 
-- encode / decode: :func:`palanquin.wire.encode` and :meth:`palanquin.wire.Decoder.decode`
+- encode / decode: :func:`contract.wire.encode` and :meth:`contract.wire.Decoder.decode`
   for the hot messages of a five-robot fleet at H = 20 (median of repeated timings).
 - MemoryBus hop: publish + take through the in-memory lockstep bus (codec included).
 - Zenoh hop: half the round trip of a probe through two ZenohBus instances in two OS
@@ -24,12 +24,12 @@ import numpy as np
 
 sys.path.insert(0, str(FsPath(__file__).resolve().parents[1]))
 
-from palanquin import keys  # noqa: E402
-from palanquin.bus import MemoryHub  # noqa: E402
-from palanquin.config.network import NetworkConfig  # noqa: E402
-from palanquin.messages import Command, CommandMode, Iterate, Plan, PoseFrame, Probe  # noqa: E402
-from palanquin.wire import Decoder, encode  # noqa: E402
-from palanquin.zenoh_bus import ZenohBus  # noqa: E402
+from contract import keys  # noqa: E402
+from contract.bus import MemoryHub  # noqa: E402
+from contract.config.network import NetworkConfig  # noqa: E402
+from contract.messages import Command, CommandMode, Iterate, Plan, PoseFrame, Probe  # noqa: E402
+from contract.wire import Decoder, encode  # noqa: E402
+from contract.zenoh_bus import ZenohBus  # noqa: E402
 
 FLEET, N, H = "five", 5, 20
 
@@ -84,10 +84,10 @@ def bench_memory_hop() -> float:
 
 ECHOER = """
 import sys, time
-from palanquin import keys
-from palanquin.config.network import NetworkConfig
-from palanquin.wire import Decoder
-from palanquin.zenoh_bus import ZenohBus
+from contract import keys
+from contract.config.network import NetworkConfig
+from contract.wire import Decoder
+from contract.zenoh_bus import ZenohBus
 with ZenohBus.open(NetworkConfig(), Decoder("five", 5, 20), connect=[sys.argv[1]]) as bus:
     pings = bus.subscribe(keys.probe_ping("five", "bench"), depth=1024)
     bus.declare_token(keys.alive("five", "tool", "echo"))

@@ -8,7 +8,7 @@ implementations share everything above the transport:
   bus. Single-threaded and deterministic: messages go through the same codec (encode ->
   bytes -> decode), are delivered at once or ``delay_steps`` steps later, and are lost with a
   seeded probability (:class:`Fault`).
-- :class:`palanquin.zenoh_bus.ZenohBus`: the same interface over a Zenoh session.
+- :class:`contract.zenoh_bus.ZenohBus`: the same interface over a Zenoh session.
 
 Subscriptions queue raw bytes; decoding happens in the caller's :meth:`Subscription.take`, so
 a transport thread never does real work. A message the decoder rejects is dropped and counted
@@ -25,9 +25,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from palanquin.keys import intersects
-from palanquin.messages import Message
-from palanquin.wire import Decoder, Envelope, Reason, encode, message_type
+from contract.keys import intersects
+from contract.messages import Message
+from contract.wire import Decoder, Envelope, Reason, encode, message_type
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """The messages that cross the network, as plain typed records.
 
 These are what every service and the in-process runner exchange; the binary codec
-(:mod:`palanquin.wire`) turns them into bytes and back. Arrays are float64 with the shapes
+(:mod:`contract.wire`) turns them into bytes and back. Arrays are float64 with the shapes
 given; robots are referred to by their index in the fleet file (0-based).
 """
 

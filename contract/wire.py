@@ -1,4 +1,4 @@
-"""The versioned binary wire format of every message in :mod:`palanquin.messages`.
+"""The versioned binary wire format of every message in :mod:`contract.messages`.
 
 docs/keyspace.md is the authority on the layout; this module implements it. In short, a
 message is an 80-byte header followed by a payload::
@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from palanquin.messages import (
+from contract.messages import (
     Bumper,
     CameraImage,
     Command,
@@ -59,7 +59,7 @@ from palanquin.messages import (
 )
 
 if TYPE_CHECKING:
-    from palanquin.config.fleet import FleetConfig
+    from contract.config.fleet import FleetConfig
 
 MAGIC = b"PLQN"
 VERSION = 1
@@ -350,7 +350,7 @@ def encode(msg: Message, *, fleet: str, seq: int, send_time_s: float) -> bytes:
     Parameters
     ----------
     msg : Message
-        Any message of :mod:`palanquin.messages`.
+        Any message of :mod:`contract.messages`.
     fleet : str
         Fleet name (1-32 of ``A-Z a-z 0-9 _ -``).
     seq : int

@@ -1,4 +1,4 @@
-"""The bus interface (:mod:`palanquin.bus`) over a Zenoh session.
+"""The bus interface (:mod:`contract.bus`) over a Zenoh session.
 
 - Hot traffic (pose frames, plans, iterates, commands) is published with
   ``CongestionControl.DROP``, ``Priority.REAL_TIME`` and ``express=True`` (no batching);
@@ -25,10 +25,10 @@ from collections.abc import Sequence
 
 import zenoh
 
-from palanquin import keys
-from palanquin.bus import AliveWatch, Bus, Subscription, Token
-from palanquin.config.network import NetworkConfig
-from palanquin.wire import HOT_TYPES, Decoder, MsgType
+from contract import keys
+from contract.bus import AliveWatch, Bus, Subscription, Token
+from contract.config.network import NetworkConfig
+from contract.wire import HOT_TYPES, Decoder, MsgType
 
 
 def zenoh_config(
@@ -76,7 +76,7 @@ class _ZenohToken(Token):
 
 
 class ZenohBus(Bus):
-    """A :class:`palanquin.bus.Bus` on a Zenoh session.
+    """A :class:`contract.bus.Bus` on a Zenoh session.
 
     Parameters
     ----------

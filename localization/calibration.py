@@ -44,10 +44,10 @@ import cv2
 import numpy as np
 import yaml
 
+from contract.config.camera import ReferenceMarker
+from contract.config.loader import ConfigError, Section, as_vector
 from localization.detector import Detections, get_dictionary, to_gray
 from localization.floor import FloorProjector, camera_pose_from_points, check_intrinsics, plane_homography
-from palanquin.config.camera import ReferenceMarker
-from palanquin.config.loader import ConfigError, Section, as_vector
 
 INTRINSICS_KIND = "palanquin-camera-intrinsics"
 FLOOR_KIND = "palanquin-floor-calibration"

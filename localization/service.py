@@ -1,7 +1,7 @@
 """The localization service: frames -> marker detection -> floor poses -> one PoseFrame each.
 
 :class:`Localizer` is the numerical core (no clocks, no files): ``process(image,
-capture_time_s, k)`` returns the :class:`palanquin.messages.PoseFrame` of that frame. A robot
+capture_time_s, k)`` returns the :class:`contract.messages.PoseFrame` of that frame. A robot
 whose marker is not found (out of view, occluded, too close to the image border, or below
 the configured quality) has ``seen=False`` and zero placeholders, never a previous value.
 
@@ -22,13 +22,13 @@ from typing import IO
 
 import numpy as np
 
+from contract.config.camera import CameraConfig
+from contract.config.fleet import FleetConfig
+from contract.config.loader import ConfigError
+from contract.messages import PoseFrame
 from localization.calibration import FloorCalibration, Intrinsics, read_floor, read_intrinsics
 from localization.detector import MarkerDetector, to_gray
 from localization.sources import FrameSource, SourceError
-from palanquin.config.camera import CameraConfig
-from palanquin.config.fleet import FleetConfig
-from palanquin.config.loader import ConfigError
-from palanquin.messages import PoseFrame
 
 log = logging.getLogger(__name__)
 Publish = Callable[[PoseFrame], None]

@@ -27,8 +27,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from palanquin.config.loader import ConfigError
-from palanquin.messages import CameraImage, ImageEncoding
+from contract.config.loader import ConfigError
+from contract.messages import CameraImage, ImageEncoding
 
 log = logging.getLogger(__name__)
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
@@ -281,7 +281,7 @@ class PushSource(FrameSource):
 
 
 def decode_camera_image(msg: CameraImage) -> np.ndarray | None:
-    """The image of a :class:`palanquin.messages.CameraImage` as (H, W) or (H, W, 3) uint8, or
+    """The image of a :class:`contract.messages.CameraImage` as (H, W) or (H, W, 3) uint8, or
     None if it cannot be decoded (a corrupt JPEG, a size that does not match)."""
     if msg.encoding == ImageEncoding.JPEG:
         image = cv2.imdecode(np.frombuffer(msg.data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)

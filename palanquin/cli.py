@@ -16,7 +16,7 @@ import pkgutil
 import sys
 
 import palanquin.commands
-from palanquin.config.loader import ConfigError
+from contract.config.loader import ConfigError
 
 EXIT_CONFIG = 2
 

@@ -16,12 +16,12 @@ from dataclasses import replace
 
 import numpy as np
 
+from contract.config.camera import ReferenceMarker
+from contract.config.fleet import FleetConfig
+from contract.messages import PoseFrame
 from localization.calibration import Intrinsics, calibrate_floor
 from localization.detector import MarkerDetector
 from localization.service import Localizer
-from palanquin.config.camera import ReferenceMarker
-from palanquin.config.fleet import FleetConfig
-from palanquin.messages import PoseFrame
 from sim.camera import CameraModel, OverheadCamera, RenderSettings, look_at
 
 

@@ -1,7 +1,7 @@
 """The in-process runner: a scenario in one process, lockstep, every robot its own agent.
 
 It wires the simulator peer (:class:`sim.peer.SimNode`) and one :class:`agent.node.AgentNode`
-per robot to a deterministic in-memory network (:class:`palanquin.bus.MemoryHub`) and drives
+per robot to a deterministic in-memory network (:class:`contract.bus.MemoryHub`) and drives
 them step by step. Every message goes through the wire codec, exactly as on Zenoh, and the
 agents run the same code as ``palanquin agent``: the Zenoh swarm in lockstep reproduces
 these trajectories.
@@ -13,9 +13,9 @@ import time
 from collections.abc import Generator, Iterable
 
 from agent.node import AgentNode, Wait
-from palanquin.bus import Fault, MemoryHub
-from palanquin.config.scenario import ScenarioConfig
-from palanquin.wire import Decoder
+from contract.bus import Fault, MemoryHub
+from contract.config.scenario import ScenarioConfig
+from contract.wire import Decoder
 from sim.peer import Measure, SimNode
 from sim.record import RunResult
 
@@ -35,7 +35,7 @@ def run(
     ``faults`` delay or drop messages on the in-memory network (deterministic for ``seed``).
     ``measure`` (truth frame -> measured frame) puts localization in the loop: the agents get
     what it returns, the evidence stays the truth. For the simulator's rendered camera and the
-    localizer: ``run(scenario, measure=sim.peer.rendered_localization(scenario).measure)``.
+    localizer: ``run(scenario, measure=palanquin.sim_service.rendered_localization(scenario).measure)``.
     """
     fleet = scenario.fleet
     ts = fleet.controller.ts_s

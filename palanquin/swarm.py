@@ -6,7 +6,7 @@
 each connected to the sim's endpoint (or to ``connect_via(endpoint)``, an impairment relay).
 Every child is a separate OS process in its own process group, with multicast scouting off.
 
-While the run goes, a :class:`~palanquin.zenoh_bus.ZenohBus` of the swarm's own follows the
+While the run goes, a :class:`~contract.zenoh_bus.ZenohBus` of the swarm's own follows the
 agents' Telemetry (``palanquin/<fleet>/robot/*/telemetry``). When the sim exits 0 the agents
 see its token go and exit by themselves; the swarm then adds the step-latency figures of
 :class:`TelemetryLog` to the run directory's ``summary.json`` that the sim wrote.
@@ -48,10 +48,10 @@ from pathlib import Path
 
 import numpy as np
 
-from palanquin import keys
-from palanquin.config.network import _ENDPOINT
-from palanquin.config.scenario import ScenarioConfig
-from palanquin.messages import Command, PoseFrame, Telemetry
+from contract import keys
+from contract.config.network import _ENDPOINT
+from contract.config.scenario import ScenarioConfig
+from contract.messages import Command, PoseFrame, Telemetry
 
 log = logging.getLogger(__name__)
 
@@ -464,8 +464,8 @@ def plan_swarm(
     arguments. Returns ``(plan, scenario)``, ``scenario`` with the overrides applied."""
     import dataclasses
 
-    from palanquin.config.loader import ConfigError
-    from palanquin.config.scenario import load_scenario
+    from contract.config.loader import ConfigError
+    from contract.config.scenario import load_scenario
 
     scenario = load_scenario(scenario_name_or_path)
     # The same overrides as the children apply (so bad ones fail here, before any process).
@@ -624,8 +624,8 @@ def _run(
     listen: Sequence[str], connect_via: Callable[[str], str] | None, palanquin: Sequence[str],
     timeout_s: float, start_timeout_s: float,
 ) -> dict:
-    from palanquin.wire import Decoder
-    from palanquin.zenoh_bus import ZenohBus
+    from contract.wire import Decoder
+    from contract.zenoh_bus import ZenohBus
 
     t_start = time.monotonic()
     deadline = t_start + timeout_s
@@ -752,7 +752,7 @@ def _start_lab(sup: Supervisor, plan: SwarmPlan, palanquin: Sequence[str], endpo
 
 def driver_zenoh_config(net, endpoint: str) -> dict:
     """The Zenoh configuration (JSON, valid JSON5) of a driver child: the fleet's network
-    settings as :func:`palanquin.zenoh_bus.zenoh_config` applies them, a loopback listener of its
+    settings as :func:`contract.zenoh_bus.zenoh_config` applies them, a loopback listener of its
     own, connected to the sim."""
     queue = {"size": {p: net.tx_queue_batches for p in ("real_time", "interactive_high", "interactive_low",
                                                         "data_high", "data", "data_low")},

@@ -10,7 +10,7 @@ so a slow scan never delays a drive command:
   distance sensors, laser scan (dropped after a 404: not fitted), power, each at its own
   rate from ``driver.poll``, and publishes them stamped with the wall-clock time of the reply.
 
-Keys (``<r> = palanquin/<fleet>/robot/<id>``; messages of :mod:`palanquin.wire`):
+Keys (``<r> = palanquin/<fleet>/robot/<id>``; messages of :mod:`contract.wire`):
 
 =================================================  ===  ======================================
 ``palanquin/<fleet>/pose``                         sub  PoseFrame: aligns odometry to world yaw
@@ -41,10 +41,10 @@ from typing import Any
 
 import numpy as np
 
-from palanquin import keys
-from palanquin.bus import Bus, Subscription, Token
-from palanquin.config.driver import DriverConfig
-from palanquin.messages import Bumper, Command, Odometry, PoseFrame, Scan, Telemetry
+from contract import keys
+from contract.bus import Bus, Subscription, Token
+from contract.config.driver import DriverConfig
+from contract.messages import Bumper, Command, Odometry, PoseFrame, Scan, Telemetry
 from robotino_driver.driver import DriveLimits, Driver, HeadingEstimator, Stop
 from robotino_driver.rest import NOT_FITTED, RobotinoRest
 
@@ -96,7 +96,7 @@ class DriverService:
     ----------
     cfg : DriverConfig
     bus : Bus
-        A real-time bus (:class:`palanquin.zenoh_bus.ZenohBus`); its ``now_s`` is the driver's
+        A real-time bus (:class:`contract.zenoh_bus.ZenohBus`); its ``now_s`` is the driver's
         clock, its ``wall_s`` stamps the published readings. Only the poll thread publishes.
     robot_id : str
     robot_index : int

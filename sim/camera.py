@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from palanquin.messages import CameraImage, ImageEncoding
+from contract.messages import CameraImage, ImageEncoding
 
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 40, 1e-7)
 _NOISE_PAD = 128  # the noise bank is this much larger than the image in each direction

@@ -11,9 +11,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from palanquin.config.fleet import FleetConfig
-from palanquin.config.scenario import ScenarioConfig
-from palanquin.messages import Command, Telemetry
+from contract.config.fleet import FleetConfig
+from contract.config.scenario import ScenarioConfig
+from contract.messages import Command, Telemetry
 from sim.simulator import PlateStats, PlateTrace, StepRecord
 
 

@@ -3,7 +3,7 @@
 Pure numerical code: :meth:`Simulator.advance` takes one command per robot and integrates
 one controller period T_s. Force commands are held for T_s (zero-order hold, exactly the
 controller's model (4)); velocity commands go through the robots' low-level velocity loop
-(:class:`agent.model.VelocityPI`), which holds its force for each of its own periods.
+(:class:`contract.model.VelocityPI`), which holds its force for each of its own periods.
 
 Without a plate the robots are integrated exactly (matrix exponential over T_s or over each
 velocity-loop period): the in-process runner and the Zenoh simulator peer agree to 1e-9.
@@ -30,12 +30,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agent.model import RobotModel, VelocityPI, zoh
-from palanquin.config.fleet import FleetConfig
-from palanquin.config.world import PhysicsConfig, PlateConfig, SensorsConfig, WorldConfig
-from palanquin.messages import Command, CommandMode
+from contract.config.fleet import FleetConfig
+from contract.config.world import PhysicsConfig, PlateConfig, SensorsConfig, WorldConfig
+from contract.messages import Command, CommandMode
+from contract.model import RobotModel, VelocityPI, zoh
+from contract.support import aligned, supports_hold
 from sim.fem import PlateMaterial
-from sim.plate import FlexiblePlate, aligned, supports_hold
+from sim.plate import FlexiblePlate
 from sim.sensors import RangeSensor, planar_scanner, robotino_infrared
 from sim.world import CollisionEvent, CollisionMonitor, Obstacles
 
@@ -227,7 +228,7 @@ class Simulator:
     # -- construction helpers ----------------------------------------------------------------
     @classmethod
     def from_scenario(cls, scenario) -> Simulator:
-        """A simulator for a loaded :class:`palanquin.config.scenario.ScenarioConfig`."""
+        """A simulator for a loaded :class:`contract.config.scenario.ScenarioConfig`."""
         return cls(
             scenario.fleet,
             scenario.start_m,

@@ -1,7 +1,7 @@
 """Configuration schema and loading: fleet files and scenario files (YAML, validated on load)."""
 
-from palanquin.config.fleet import FleetConfig, load_fleet
-from palanquin.config.loader import ConfigError, Section
-from palanquin.config.scenario import ScenarioConfig, load_scenario
+from contract.config.fleet import FleetConfig, load_fleet
+from contract.config.loader import ConfigError, Section
+from contract.config.scenario import ScenarioConfig, load_scenario
 
 __all__ = ["ConfigError", "FleetConfig", "ScenarioConfig", "Section", "load_fleet", "load_scenario"]

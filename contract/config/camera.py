@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from palanquin.config.loader import Section
+from contract.config.loader import Section
 
 # Dictionaries accepted by name; all are predefined in cv2.aruco 4.7+ and 5.x.
 DICTIONARIES = (

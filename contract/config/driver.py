@@ -33,7 +33,7 @@ import math
 from dataclasses import dataclass, field
 from urllib.parse import urlsplit
 
-from palanquin.config.loader import ConfigError, Section
+from contract.config.loader import ConfigError, Section
 
 DEFAULT_URL = "http://127.0.0.1"  # restapid listens on port 80 of the robot's own PC
 

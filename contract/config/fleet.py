@@ -22,11 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-from palanquin.config.camera import CameraConfig, parse_camera
-from palanquin.config.driver import DriverConfig, parse_driver
-from palanquin.config.loader import ConfigError, Section, read_yaml
-from palanquin.config.navigation import NavigationConfig, parse_navigation
-from palanquin.config.network import NetworkConfig, parse_network
+from contract.config.camera import CameraConfig, parse_camera
+from contract.config.driver import DriverConfig, parse_driver
+from contract.config.loader import ConfigError, Section, read_yaml, resolve
+from contract.config.navigation import NavigationConfig, parse_navigation
+from contract.config.network import NetworkConfig, parse_network
 
 SCHEMES = ("sdmpc", "idmpc", "central")
 _ID = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
@@ -190,8 +190,6 @@ def load_fleet(path: str | Path) -> FleetConfig:
 
     ``extends: OTHER`` (a file name next to this one, or a built-in fleet) takes OTHER's keys
     first; this file's keys replace them, mappings merged key by key."""
-    from palanquin.config.scenario import resolve
-
     path = Path(path)
     data = read_yaml(path)
     seen = {path.resolve()}

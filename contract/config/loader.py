@@ -16,6 +16,7 @@ Example
 from __future__ import annotations
 
 from collections.abc import Mapping
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -226,3 +227,27 @@ def _kind(value: Any) -> str:
     if isinstance(value, (list, dict)):
         return type(value).__name__
     return f"{type(value).__name__} {value!r}"
+
+
+def builtin_dir(kind: str) -> Path:
+    """The folder of built-in ``fleets`` or ``scenarios``."""
+    return Path(str(resources.files("contract") / "data" / kind))
+
+
+def builtin_names(kind: str) -> list[str]:
+    return sorted(p.stem for p in builtin_dir(kind).glob("*.yaml"))
+
+
+def resolve(name_or_path: str, kind: str, relative_to: Path | None = None) -> Path:
+    """A path for a built-in name, a path relative to another file, or a plain path."""
+    candidates = []
+    p = Path(name_or_path)
+    if relative_to is not None and not p.is_absolute():
+        candidates.append(relative_to.parent / p)
+    candidates.append(p)
+    candidates.append(builtin_dir(kind) / f"{name_or_path}.yaml")
+    for c in candidates:
+        if c.is_file():
+            return c
+    known = ", ".join(builtin_names(kind))
+    raise ConfigError(name_or_path, "", f"no such file and no built-in {kind[:-1]} (built-in: {known})")

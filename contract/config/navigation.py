@@ -12,10 +12,89 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from agent.formation import ScalingConfig
-from agent.mapping import MappingConfig
-from agent.timing import TimingConfig
-from palanquin.config.loader import Section
+from contract.config.loader import Section
+from contract.support import minimum_supported_scale
+
+
+@dataclass(frozen=True)
+class MappingConfig:
+    """Parameters of :class:`agent.mapping.Map` (lengths in metres)."""
+
+    cluster_radius_m: float = 0.25  # neighbouring scan points of one surface are closer than this
+    line_tolerance_m: float = 0.04  # a straight piece deviates at most this from its chord
+    pad_m: float = 0.03  # thickness added around measured points (>= sensor noise, 3 sigma)
+    absorb_m: float = 0.03  # points this close to a known polygon add nothing (>= noise)
+    merge_distance_m: float = 0.25  # pieces this close to a known polygon may merge with it
+    merge_deficit_m2: float = 0.02  # area a merge may add that neither polygon covered
+    min_points: int = 2  # clusters with fewer points are outliers
+    max_vertices: int = 12  # vertex budget per polygon (keeps the visibility graph small)
+    pad_sides: int = 8  # sides of the padding polygon
+    free_cell_m: float = 0.1  # cell of the seen-free memory; 0 disables it
+
+    def __post_init__(self) -> None:
+        for name in ("cluster_radius_m", "line_tolerance_m", "merge_distance_m"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name}: expected > 0, got {getattr(self, name)}")
+        for name in ("pad_m", "absorb_m", "merge_deficit_m2", "free_cell_m"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"{name}: expected >= 0, got {getattr(self, name)}")
+        if self.pad_m <= 0.0:
+            raise ValueError("pad_m: expected > 0 (pieces need an interior)")
+        if self.min_points < 1:
+            raise ValueError(f"min_points: expected >= 1, got {self.min_points}")
+        if self.max_vertices < 4:
+            raise ValueError(f"max_vertices: expected >= 4, got {self.max_vertices}")
+
+
+@dataclass(frozen=True)
+class TimingConfig:
+    """Parameters of :class:`agent.timing.TrajectoryTimer` (SI units)."""
+
+    v_max_m_s: float = 0.25  # COM reference speed cap, well inside the robots' 0.5 m/s
+    a_max_m_s2: float = 0.05  # reference acceleration; a tenth of u_max/M keeps plans smooth
+    v_corner_m_s: float = 0.05  # speed allowed at a right-angle (or sharper) corner
+    formation_error_m: float = 0.05  # e_f0: predicted formation error that halves the speed
+    tracking_error_m: float = 0.15  # e_t0: predicted tracking error that halves the speed
+    scale_rate_per_s: float = 0.05  # w0: scale rate that halves the speed
+    min_fraction: float = 0.1  # f_min: the reference never stalls on the error factor alone
+
+    def __post_init__(self) -> None:
+        for name in (
+            "v_max_m_s",
+            "a_max_m_s2",
+            "formation_error_m",
+            "tracking_error_m",
+            "scale_rate_per_s",
+        ):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name}: expected > 0, got {getattr(self, name)}")
+        if not 0.0 <= self.v_corner_m_s <= self.v_max_m_s:
+            raise ValueError(f"v_corner_m_s: expected in [0, v_max_m_s], got {self.v_corner_m_s}")
+        if not 0.0 < self.min_fraction <= 1.0:
+            raise ValueError(f"min_fraction: expected in (0, 1], got {self.min_fraction}")
+
+
+@dataclass(frozen=True)
+class ScalingConfig:
+    """Parameters of :class:`agent.formation.FormationScaler`."""
+
+    min_scale: float = 0.6  # smallest scale of r_i^Δ (checked against plate support)
+    rate_per_s: float = 0.05  # max |ds/dt|: 1 -> 0.6 in 8 s, slow enough for friction
+    accel_per_s2: float = 0.05  # max |d2s/dt2|: the shrinking starts and stops smoothly
+    shrink_below_m: float = 0.5  # a measurement closer than this shrinks the formation
+    grow_above_m: float = 0.8  # all measurements farther than this (hysteresis) ...
+    hold_s: float = 2.0  # ... for this long let it grow back
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.min_scale <= 1.0:
+            raise ValueError(f"min_scale: expected in (0, 1], got {self.min_scale}")
+        for name in ("rate_per_s", "accel_per_s2", "shrink_below_m"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name}: expected > 0, got {getattr(self, name)}")
+        if self.grow_above_m < self.shrink_below_m:
+            raise ValueError(f"grow_above_m: expected >= shrink_below_m, got {self.grow_above_m}")
+        if self.hold_s < 0.0:
+            raise ValueError(f"hold_s: expected >= 0, got {self.hold_s}")
 
 
 @dataclass(frozen=True)
@@ -74,8 +153,6 @@ def parse_navigation(s: Section, robot_ids: tuple[str, ...], offsets_m: np.ndarr
     )
     s.done()
     if cfg.plate_size_m is not None:
-        from agent.formation import minimum_supported_scale
-
         if np.any(np.asarray(cfg.plate_size_m) <= 0):
             raise s.error("plate_size_m", "both sides must be > 0")
         try:

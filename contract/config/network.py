@@ -9,7 +9,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from palanquin.config.loader import Section
+from contract.config.loader import Section
 
 MODES = ("peer", "client", "router")
 _NAMESPACE = re.compile(r"^[A-Za-z0-9_-]{1,32}(/[A-Za-z0-9_-]{1,32})*$")

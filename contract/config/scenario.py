@@ -14,20 +14,18 @@ Top-level keys::
     sensors: {...}               # optional: simulated scanners and infrared sensors
     physics: {dt_s: 0.002}       # optional: the physics step of the plate simulation
 
-Built-in scenarios and fleets live in ``palanquin/data`` and are found by name.
+Built-in scenarios and fleets live in ``contract/data`` and are found by name.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from importlib import resources
-from pathlib import Path
 
 import numpy as np
 
-from palanquin.config.fleet import FleetConfig, load_fleet
-from palanquin.config.loader import ConfigError, Section, as_vector, read_yaml
-from palanquin.config.world import (
+from contract.config.fleet import FleetConfig, load_fleet
+from contract.config.loader import ConfigError, Section, as_vector, read_yaml, resolve
+from contract.config.world import (
     PhysicsConfig,
     PlateConfig,
     SensorsConfig,
@@ -37,6 +35,8 @@ from palanquin.config.world import (
     parse_sensors,
     parse_world,
 )
+from contract.geometry import point_segment_distance, points_in_polygon
+from contract.support import supports_hold
 
 
 @dataclass(frozen=True)
@@ -66,30 +66,6 @@ class ScenarioConfig:
     world: WorldConfig = field(default_factory=WorldConfig)
     sensors: SensorsConfig = field(default_factory=SensorsConfig)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
-
-
-def builtin_dir(kind: str) -> Path:
-    """The folder of built-in ``fleets`` or ``scenarios``."""
-    return Path(str(resources.files("palanquin") / "data" / kind))
-
-
-def builtin_names(kind: str) -> list[str]:
-    return sorted(p.stem for p in builtin_dir(kind).glob("*.yaml"))
-
-
-def resolve(name_or_path: str, kind: str, relative_to: Path | None = None) -> Path:
-    """A path for a built-in name, a path relative to another file, or a plain path."""
-    candidates = []
-    p = Path(name_or_path)
-    if relative_to is not None and not p.is_absolute():
-        candidates.append(relative_to.parent / p)
-    candidates.append(p)
-    candidates.append(builtin_dir(kind) / f"{name_or_path}.yaml")
-    for c in candidates:
-        if c.is_file():
-            return c
-    known = ", ".join(builtin_names(kind))
-    raise ConfigError(name_or_path, "", f"no such file and no built-in {kind[:-1]} (built-in: {known})")
 
 
 def load_scenario(name_or_path: str) -> ScenarioConfig:
@@ -165,14 +141,13 @@ def _check_no_overlap(s: Section, start: np.ndarray, fleet: FleetConfig) -> None
 
 
 def _check_clear_of_obstacles(s: Section, start: np.ndarray, fleet: FleetConfig, world: WorldConfig) -> None:
-    from sim.world import Obstacles
-
-    obstacles = Obstacles([o.polygon_m for o in world.obstacles])
-    if not len(obstacles):
-        return
-    hits = obstacles.disc_overlaps(start, 0.5 * fleet.robot.diameter_m)
-    for i, j in zip(*np.nonzero(hits), strict=True):
-        raise s.error(f"start.{fleet.ids[i]}", f"robot overlaps obstacle {world.obstacles[j].name!r}")
+    """No robot's disc may touch an obstacle: centre inside the polygon or an edge closer than r."""
+    radius = 0.5 * fleet.robot.diameter_m
+    for obstacle in world.obstacles:
+        poly = np.asarray(obstacle.polygon_m, dtype=float)
+        near = point_segment_distance(start, poly, np.roll(poly, -1, axis=0)).min(axis=1) < radius
+        for i in np.nonzero(near | points_in_polygon(start, poly))[0]:
+            raise s.error(f"start.{fleet.ids[i]}", f"robot overlaps obstacle {obstacle.name!r}")
 
 
 def _check_physics_step(s: Section, physics: PhysicsConfig, fleet: FleetConfig) -> None:
@@ -184,8 +159,6 @@ def _check_physics_step(s: Section, physics: PhysicsConfig, fleet: FleetConfig) 
 
 def _check_plate_rests(s: Section, start: np.ndarray, fleet: FleetConfig, plate: PlateConfig) -> None:
     """The plate must start on its footprint over >= 3 non-aligned robots around its COM."""
-    from sim.plate import supports_hold
-
     pose = plate.pose if plate.pose is not None else np.r_[start.mean(axis=0), 0.0]
     c, sn = np.cos(pose[2]), np.sin(pose[2])
     r = start - pose[0:2]

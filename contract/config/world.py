@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from palanquin.config.loader import Section, as_vector
+from contract.config.loader import Section, as_vector
 
 
 @dataclass(frozen=True)

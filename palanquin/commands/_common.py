@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import signal
+import threading
 from pathlib import Path
 
-from palanquin.config.fleet import SCHEMES, FleetConfig, load_fleet
-from palanquin.config.loader import ConfigError
-from palanquin.config.scenario import ScenarioConfig, load_scenario
+from contract.config.fleet import SCHEMES, FleetConfig, load_fleet
+from contract.config.loader import ConfigError
+from contract.config.scenario import ScenarioConfig, load_scenario
 
 
 def add_scheme_args(p: argparse.ArgumentParser) -> None:
@@ -66,8 +68,8 @@ def open_bus(fleet: FleetConfig, args: argparse.Namespace):
     """A ZenohBus from --zenoh-config, or from the fleet's network section with --connect/--listen."""
     import zenoh
 
-    from palanquin.wire import Decoder
-    from palanquin.zenoh_bus import ZenohBus
+    from contract.wire import Decoder
+    from contract.zenoh_bus import ZenohBus
 
     decoder = Decoder.for_fleet(fleet)
     if getattr(args, "zenoh_config", None) is not None:
@@ -79,3 +81,11 @@ def open_bus(fleet: FleetConfig, args: argparse.Namespace):
         return ZenohBus(zenoh.open(conf), decoder, queue_depth=fleet.network.queue_depth, owns_session=True)
     return ZenohBus.open(fleet.network, decoder, mode=getattr(args, "mode", None), connect=args.connect,
                          listen=args.listen)
+
+
+def install_stop_handlers() -> threading.Event:
+    """SIGINT/SIGTERM set the returned event (the loop then finishes cleanly)."""
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop

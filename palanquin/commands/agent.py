@@ -29,8 +29,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from agent import service
-    from palanquin.config.fleet import load_fleet
-    from sim.peer import install_stop_handlers
+    from contract.config.fleet import load_fleet
+    from palanquin.commands._common import install_stop_handlers
 
     if args.scenario is not None:
         fleet = load_scenario_with(args, args.scenario).fleet

@@ -19,7 +19,7 @@ import itertools
 import re
 from pathlib import Path
 
-from palanquin.config.loader import ConfigError
+from contract.config.loader import ConfigError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -56,8 +56,8 @@ def _board_args(p: argparse.ArgumentParser) -> None:
 
 
 def _spec(args: argparse.Namespace):
+    from contract.config.camera import DICTIONARIES
     from localization.calibration import CharucoSpec
-    from palanquin.config.camera import DICTIONARIES
 
     m = re.fullmatch(r"(\d+)x(\d+)", args.board)
     if not m:
@@ -87,10 +87,10 @@ def intrinsics_main(args: argparse.Namespace) -> int:
 
 
 def floor_main(args: argparse.Namespace) -> int:
+    from contract.config.fleet import load_fleet
     from localization.calibration import calibrate_floor, read_intrinsics, write_floor
     from localization.detector import MarkerDetector
     from localization.sources import open_source
-    from palanquin.config.fleet import load_fleet
 
     if args.frames < 1:
         raise ConfigError("command line", "--frames", f"must be >= 1, got {args.frames}")

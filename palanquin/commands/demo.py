@@ -23,7 +23,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def main(args: argparse.Namespace) -> int:
     import logging
 
-    from palanquin.config.scenario import load_scenario
+    from contract.config.scenario import load_scenario
     from palanquin.evidence import write_comparison, write_run
     from palanquin.runner import run
     from palanquin.swarm import run_swarm

@@ -36,10 +36,10 @@ from typing import TextIO
 
 import zenoh
 
-from palanquin import keys
-from palanquin.config.fleet import FleetConfig, load_fleet
-from palanquin.config.loader import ConfigError
-from palanquin.zenoh_bus import zenoh_config
+from contract import keys
+from contract.config.fleet import FleetConfig, load_fleet
+from contract.config.loader import ConfigError
+from contract.zenoh_bus import zenoh_config
 
 OK, INFO, WARN, FAIL = "ok", "info", "warn", "FAIL"
 EXIT_OK, EXIT_PROBLEMS, EXIT_CONFIG = 0, 1, 2
@@ -234,9 +234,9 @@ CLOCK_PROBE_ROUNDS = 20
 
 def check_clocks(report: Report, session: zenoh.Session | None, fleet: FleetConfig, timeout_s: float) -> None:
     """Clock offsets of the agents' machines to this one, from round trips to their ProbeResponders."""
+    from contract.wire import Decoder
+    from contract.zenoh_bus import ZenohBus
     from palanquin.latency.probe import Prober
-    from palanquin.wire import Decoder
-    from palanquin.zenoh_bus import ZenohBus
 
     ping = f"palanquin/{fleet.name}/probe/<id>/ping"
     chrony = "check `chronyc tracking` on each machine (System time within a few ms)"

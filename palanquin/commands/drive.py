@@ -20,12 +20,12 @@ from pathlib import Path
 
 import zenoh
 
-from palanquin.config.driver import check_driver_robots, url_problem
-from palanquin.config.fleet import FleetConfig, load_fleet
-from palanquin.config.loader import ConfigError
-from palanquin.sdnotify import Notifier
-from palanquin.wire import Decoder
-from palanquin.zenoh_bus import ZenohBus
+from contract.config.driver import check_driver_robots, url_problem
+from contract.config.fleet import FleetConfig, load_fleet
+from contract.config.loader import ConfigError
+from contract.sdnotify import Notifier
+from contract.wire import Decoder
+from contract.zenoh_bus import ZenohBus
 from robotino_driver.service import DriverService
 
 log = logging.getLogger(__name__)

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from palanquin.config.loader import ConfigError
+from contract.config.loader import ConfigError
 
 log = logging.getLogger(__name__)
 EXIT_OK, EXIT_PROBLEMS = 0, 1
@@ -178,12 +178,12 @@ def probe_main(
     """Probe the fleet's responders, print the table; 0 when every target answered, else 1."""
     import zenoh
 
-    from palanquin import keys
+    from contract import keys
+    from contract.config.fleet import load_fleet
+    from contract.wire import Decoder
+    from contract.zenoh_bus import ZenohBus
     from palanquin.commands.doctor import session_config
-    from palanquin.config.fleet import load_fleet
     from palanquin.latency.probe import Prober, format_links
-    from palanquin.wire import Decoder
-    from palanquin.zenoh_bus import ZenohBus
 
     out = out or sys.stdout
     _positive(duration_s, "--duration")
@@ -227,15 +227,15 @@ def probe_main(
 
 # -- respond ---------------------------------------------------------------------------------------
 def _respond(args: argparse.Namespace) -> int:
-    from palanquin.config.fleet import load_fleet
+    from contract.config.fleet import load_fleet
+    from contract.wire import Decoder
+    from contract.zenoh_bus import ZenohBus
     from palanquin.latency.probe import ProbeResponder
-    from palanquin.wire import Decoder
-    from palanquin.zenoh_bus import ZenohBus
 
     _positive(args.duration, "--duration")
     fleet = load_fleet(args.config)
     try:
-        from palanquin import keys
+        from contract import keys
 
         keys.probe_ping(fleet.name, args.id)
     except ValueError as exc:

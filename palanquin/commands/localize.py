@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from palanquin.config.loader import ConfigError
+from contract.config.loader import ConfigError
 
 log = logging.getLogger("palanquin.localize")
 
@@ -46,13 +46,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from contract.config.fleet import load_fleet
     from localization.service import JsonLinesWriter, load_localizer, run
     from localization.sources import open_source
-    from palanquin.config.fleet import load_fleet
 
     if args.max_frames is not None and args.max_frames < 1:
         raise ConfigError("command line", "--max-frames", f"must be >= 1, got {args.max_frames}")
-    from palanquin.sdnotify import Notifier
+    from contract.sdnotify import Notifier
 
     fleet = load_fleet(args.config)
     localizer = load_localizer(fleet, args.intrinsics, args.floor)
@@ -122,21 +122,21 @@ def _on_signals(handler: Callable[[], None]) -> None:
 
 
 def _pose_key(fleet) -> str:
-    from palanquin import keys
+    from contract import keys
 
     return keys.pose(fleet.name)
 
 
 def _open_bus(fleet, args: argparse.Namespace):
-    from palanquin.wire import Decoder
-    from palanquin.zenoh_bus import ZenohBus
+    from contract.wire import Decoder
+    from contract.zenoh_bus import ZenohBus
 
     return ZenohBus.open(fleet.network, Decoder(fleet.name, fleet.n, fleet.controller.horizon),
                          listen=args.listen, connect=args.connect)
 
 
 def _alive(bus, fleet):
-    from palanquin import keys
+    from contract import keys
 
     return bus.declare_token(keys.alive(fleet.name, "localization", "cam0"))
 
@@ -144,9 +144,9 @@ def _alive(bus, fleet):
 def _zenoh_loop(fleet, localizer, writer, args: argparse.Namespace, stop: threading.Event, notifier,
                 publish_poses: bool) -> int:
     """Frames from ``palanquin/<fleet>/camera/*/image`` -> poses (published and/or written)."""
+    from contract import keys
+    from contract.messages import CameraImage
     from localization.sources import decode_camera_image
-    from palanquin import keys
-    from palanquin.messages import CameraImage
 
     bus = _open_bus(fleet, args)
     frames = 0

@@ -24,8 +24,8 @@ from pathlib import Path
 
 import zenoh
 
-from palanquin.config.loader import ConfigError
-from palanquin.sdnotify import Notifier
+from contract.config.loader import ConfigError
+from contract.sdnotify import Notifier
 
 log = logging.getLogger(__name__)
 

@@ -7,8 +7,8 @@ import dataclasses
 import logging
 from pathlib import Path
 
-from palanquin.config.fleet import SCHEMES
-from palanquin.config.scenario import load_scenario
+from contract.config.fleet import SCHEMES
+from contract.config.scenario import load_scenario
 
 log = logging.getLogger("palanquin.run")
 
@@ -31,7 +31,7 @@ def main(args: argparse.Namespace) -> int:
     fleet = scenario.fleet.with_scheme(args.scheme, args.iterations)
     scenario = dataclasses.replace(scenario, fleet=fleet)
     if args.duration is not None and args.duration <= 0:
-        from palanquin.config.loader import ConfigError
+        from contract.config.loader import ConfigError
 
         raise ConfigError("command line", "--duration", f"must be > 0, got {args.duration}")
     out = args.out or Path("runs") / f"{scenario.name}-{fleet.controller.scheme}"

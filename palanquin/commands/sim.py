@@ -9,6 +9,7 @@ from palanquin.commands._common import (
     add_mode_args,
     add_network_args,
     add_scheme_args,
+    install_stop_handlers,
     load_scenario_with,
     open_bus,
 )
@@ -34,15 +35,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from sim import peer
+    from palanquin import sim_service
 
     scenario = load_scenario_with(args, args.scenario)
     if args.with_driver:
         args.lockstep = False  # the REST path has no step index: real time only
     out = args.out or Path("runs") / f"{scenario.name}-{scenario.fleet.controller.scheme}-swarm"
-    stop = peer.install_stop_handlers()
+    stop = install_stop_handlers()
     with open_bus(scenario.fleet, args) as bus:
-        return peer.main(scenario, bus, lockstep=args.lockstep,
+        return sim_service.main(scenario, bus, lockstep=args.lockstep,
                          duration_s=args.duration or scenario.duration_s,
                          out=out, start_timeout_s=args.start_timeout, stop=stop,
                          with_localization=args.with_localization, with_driver=args.with_driver)

@@ -13,7 +13,7 @@ import logging
 import sys
 from pathlib import Path
 
-from palanquin.config.fleet import SCHEMES
+from contract.config.fleet import SCHEMES
 
 log = logging.getLogger("palanquin.swarm")
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from palanquin.messages import Telemetry
+from contract.messages import Telemetry
 
 WARMUP_S = 1.0  # documented in docs/latency.md ("Warm-up")
 WARMUP_MIN_STEPS = 2

@@ -78,10 +78,10 @@ class TelemetryTap:
     def __init__(self, endpoint: str, fleet) -> None:
         import threading
 
-        from palanquin import keys
-        from palanquin.config.network import NetworkConfig
-        from palanquin.wire import Decoder
-        from palanquin.zenoh_bus import ZenohBus
+        from contract import keys
+        from contract.config.network import NetworkConfig
+        from contract.wire import Decoder
+        from contract.zenoh_bus import ZenohBus
 
         self.log = StepLog(fleet.n)
         self._bus = ZenohBus.open(NetworkConfig(mode="client", connect=(endpoint,)), Decoder.for_fleet(fleet),
@@ -94,7 +94,7 @@ class TelemetryTap:
         self._thread.start()
 
     def _drain(self) -> None:
-        from palanquin.messages import PoseFrame, Telemetry
+        from contract.messages import PoseFrame, Telemetry
 
         with self._lock:
             for got in self._sub.take():
@@ -138,9 +138,9 @@ def measure_base_hop_s(rounds: int = 40, period_s: float = 0.02, horizon: int = 
     import socket
     import threading
 
-    from palanquin.config.network import NetworkConfig
-    from palanquin.wire import Decoder
-    from palanquin.zenoh_bus import ZenohBus
+    from contract.config.network import NetworkConfig
+    from contract.wire import Decoder
+    from contract.zenoh_bus import ZenohBus
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -337,7 +337,7 @@ def run_sweep(
     -------
     list of dict: the rows of results.csv.
     """
-    from palanquin.config.scenario import load_scenario
+    from contract.config.scenario import load_scenario
 
     if direction not in ("up", "down", "both"):
         raise ValueError(f"direction: must be 'up', 'down' or 'both', got {direction!r}")
@@ -424,7 +424,7 @@ def read_steps_csv(path: Path, n_robots: int) -> StepLog:
     counters are not in the file and read as 0)."""
     import csv
 
-    from palanquin.messages import Telemetry
+    from contract.messages import Telemetry
 
     log = StepLog(n_robots)
     with path.open(newline="") as fh:
@@ -451,7 +451,7 @@ def rebuild(out: str | Path, *, warmup_s: float = WARMUP_S, cores: float | None 
     pictures. Rows of failed runs, or of runs without steps.csv, are kept as they are."""
     import json
 
-    from palanquin.config.scenario import load_scenario
+    from contract.config.scenario import load_scenario
     from palanquin.latency.report import read_csv
 
     out = Path(out)

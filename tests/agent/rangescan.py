@@ -1,5 +1,5 @@
 """A simulated range scanner for the agent tests: ray casting against convex polygons, written
-independently of agent.geometry."""
+independently of contract.geometry."""
 
 from __future__ import annotations
 

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull
 
-from agent.geometry import (
+from contract.geometry import (
     EPS_M,
     circumscribing_polygon,
     clip_convex,

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agent.geometry import depth_in_convex, distance_to_convex, points_in_polygon, polygon_area
 from agent.mapping import Map, MappingConfig, pack_polygons, scan_to_world, unpack_polygons
 from agent.planning import Path, path_blocked, plan
+from contract.geometry import depth_in_convex, distance_to_convex, points_in_polygon, polygon_area
 from tests.agent.rangescan import scan
 
 

@@ -7,10 +7,10 @@ from __future__ import annotations
 import numpy as np
 
 from agent.formation import FormationScaler, ScalingConfig, footprint_m, formation_radius_m
-from agent.geometry import distance_to_convex
 from agent.mapping import Map
 from agent.planning import Replanner, free_arc_length
 from agent.timing import TimingConfig, TrajectoryTimer
+from contract.geometry import distance_to_convex
 from tests.agent.rangescan import scan
 
 FIVE = np.array([[-0.8, 0.5], [-0.8, -0.5], [0.8, -0.5], [0.8, 0.5], [0.0, 0.0]])

@@ -11,8 +11,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from agent.formation import planning_clearance_m
-from agent.geometry import convex_hull, halfplanes
 from agent.planning import Path, Replanner, expand_all, free_arc_length, path_blocked, plan
+from contract.geometry import convex_hull, halfplanes
 
 FIVE = np.array([[-0.8, 0.5], [-0.8, -0.5], [0.8, -0.5], [0.8, 0.5], [0.0, 0.0]])
 

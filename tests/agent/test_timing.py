@@ -7,7 +7,7 @@ import pytest
 
 from agent.planning import Path
 from agent.timing import TimingConfig, TrajectoryTimer, path_from_config
-from palanquin.config.loader import ConfigError, Section
+from contract.config.loader import ConfigError, Section
 
 TS, H = 0.2, 20
 

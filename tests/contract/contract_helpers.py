@@ -12,7 +12,7 @@ import numpy as np
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from palanquin.messages import (
+from contract.messages import (
     Bumper,
     CameraImage,
     Command,

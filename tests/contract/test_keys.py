@@ -8,7 +8,7 @@ import zenoh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from palanquin import keys
+from contract import keys
 
 CONCRETE = [
     (keys.pose("five"), keys.KeyInfo("five", "pose")),

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from contract_helpers import FLEET, H, N, same
 
-from palanquin import keys
-from palanquin.bus import Fault, MemoryHub
-from palanquin.messages import Command, CommandMode, Plan
-from palanquin.wire import Decoder, Reason, encode
+from contract import keys
+from contract.bus import Fault, MemoryHub
+from contract.messages import Command, CommandMode, Plan
+from contract.wire import Decoder, Reason, encode
 
 
 def _decoder() -> Decoder:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from palanquin.config.loader import ConfigError, Section
-from palanquin.config.network import NetworkConfig, parse_network
+from contract.config.loader import ConfigError, Section
+from contract.config.network import NetworkConfig, parse_network
 
 
 def _parse(data: dict) -> NetworkConfig:

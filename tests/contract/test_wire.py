@@ -12,8 +12,8 @@ import pytest
 from contract_helpers import ALL_MESSAGES, FLEET, HEADERS, H, N, doc_decode, same
 from hypothesis import given, settings
 
-from palanquin.messages import Command, CommandMode, Iterate, Map, Plan, PoseFrame, Telemetry
-from palanquin.wire import HEADER_SIZE, Decoder, Envelope, MsgType, Reason, Rejected, encode, message_type
+from contract.messages import Command, CommandMode, Iterate, Map, Plan, PoseFrame, Telemetry
+from contract.wire import HEADER_SIZE, Decoder, Envelope, MsgType, Reason, Rejected, encode, message_type
 
 DECODER = Decoder(FLEET, N, H)
 DOCS = FsPath(__file__).resolve().parents[2] / "docs" / "keyspace.md"

@@ -14,8 +14,8 @@ from contract_helpers import ALL_MESSAGES, FLEET, HEADERS, H, N, reseal
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from palanquin.messages import Iterate, Plan, PlateTruth, PoseFrame
-from palanquin.wire import HEADER_SIZE, MAGIC, Decoder, Envelope, Reason, Rejected, encode
+from contract.messages import Iterate, Plan, PlateTruth, PoseFrame
+from contract.wire import HEADER_SIZE, MAGIC, Decoder, Envelope, Reason, Rejected, encode
 
 DECODER = Decoder(FLEET, N, H)
 FUZZ = settings(max_examples=400, deadline=None)

@@ -15,13 +15,13 @@ import pytest
 import zenoh
 from contract_helpers import FLEET, H, N, doc_decode, free_port, same
 
-from palanquin import keys
-from palanquin.bus import Bus, Subscription
-from palanquin.config.loader import Section
-from palanquin.config.network import NetworkConfig, parse_network
-from palanquin.messages import Command, CommandMode, Plan, Telemetry
-from palanquin.wire import Decoder, MsgType, Reason, encode
-from palanquin.zenoh_bus import ZenohBus, zenoh_config
+from contract import keys
+from contract.bus import Bus, Subscription
+from contract.config.loader import Section
+from contract.config.network import NetworkConfig, parse_network
+from contract.messages import Command, CommandMode, Plan, Telemetry
+from contract.wire import Decoder, MsgType, Reason, encode
+from contract.zenoh_bus import ZenohBus, zenoh_config
 
 TIMEOUT_S = 10.0  # generous: the 2-core machine runs other suites at the same time
 
@@ -169,9 +169,9 @@ def test_liveliness_tokens_are_seen_and_their_loss_too(endpoint: str) -> None:
 
 KILLED_AGENT = """
 import sys, threading, zenoh
-from palanquin.config.network import NetworkConfig
-from palanquin.zenoh_bus import ZenohBus
-from palanquin.wire import Decoder
+from contract.config.network import NetworkConfig
+from contract.zenoh_bus import ZenohBus
+from contract.wire import Decoder
 bus = ZenohBus.open(NetworkConfig(), Decoder("five", 5, 20), connect=[sys.argv[1]])
 bus.declare_token(sys.argv[2])
 print("ready", flush=True)

@@ -2,7 +2,7 @@ from __future__ import annotations
 
 import pytest
 
-from palanquin.config.scenario import load_scenario
+from contract.config.scenario import load_scenario
 
 
 @pytest.fixture(scope="session")

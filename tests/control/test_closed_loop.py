@@ -13,7 +13,7 @@ from palanquin.runner import run
 
 @pytest.fixture(scope="module")
 def runs():
-    from palanquin.config.scenario import load_scenario
+    from contract.config.scenario import load_scenario
 
     base = load_scenario("formation_acquisition")
     out = {}
@@ -69,8 +69,8 @@ def test_both_schemes_settle_alike(runs):
 def test_lost_plans_leave_the_others_on_candidates_and_the_run_still_converges():
     """20 % of robot r2's plans are lost: the robots after it use its shifted previous plan
     (counted in telemetry), and the formation still reaches its setpoint."""
-    from palanquin.bus import Fault
-    from palanquin.config.scenario import load_scenario
+    from contract.bus import Fault
+    from contract.config.scenario import load_scenario
 
     base = load_scenario("formation_acquisition")
     faulty = run(base, faults=[Fault("palanquin/four/robot/r2/plan", loss=0.2)], seed=3)

@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from palanquin.config.loader import ConfigError
-from palanquin.config.scenario import builtin_dir, load_scenario
+from contract.config.loader import ConfigError, builtin_dir
+from contract.config.scenario import load_scenario
 
 
 def fleet_text() -> dict:

@@ -7,7 +7,7 @@ import pytest
 
 from agent.formation_model import FormationModel, formation_input_matrix, formation_state
 from agent.idmpc import CentralController, IdmpcController
-from palanquin.config.scenario import load_scenario
+from contract.config.scenario import load_scenario
 from tests.control.util import random_reference
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.signal import cont2discrete
 
-from agent.model import RobotModel, VelocityPI
+from contract.model import RobotModel, VelocityPI
 
 
 @pytest.mark.parametrize(("mass", "damping", "ts"), [(20.0, 10.0, 0.2), (5.0, 0.0, 0.1), (30.0, 60.0, 0.05)])

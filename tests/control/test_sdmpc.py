@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import quadprog
 
-from agent.model import RobotModel
 from agent.sdmpc import SdmpcController, assumed_positions, shift_inputs, shift_states
-from palanquin.messages import Plan
+from contract.messages import Plan
+from contract.model import RobotModel
 from tests.control.util import random_reference
 
 

@@ -9,8 +9,8 @@ import numpy as np
 
 from agent.core import SdmpcAgent
 from agent.reference import Reference
-from palanquin.config.scenario import load_scenario
-from palanquin.messages import CommandMode
+from contract.config.scenario import load_scenario
+from contract.messages import CommandMode
 from sim.peer import pose_frame
 from sim.simulator import Simulator
 

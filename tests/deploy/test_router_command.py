@@ -9,9 +9,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from contract.config.loader import ConfigError
 from palanquin import cli
 from palanquin.commands.router import DEFAULT_LISTEN, router_config
-from palanquin.config.loader import ConfigError
 
 ZENOH_DIR = Path(__file__).resolve().parents[2] / "deploy" / "zenoh"
 

@@ -14,7 +14,7 @@ import uuid
 import pytest
 import zenoh
 
-from palanquin.sdnotify import Notifier, socket_address
+from contract.sdnotify import Notifier, socket_address
 
 WATCHDOG_USEC = 400_000  # 0.4 s: pings every 0.1 s, so a few seconds show many of them
 

@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from palanquin import keys
+from contract import keys
 
 ZENOH_DIR = Path(__file__).resolve().parents[2] / "deploy" / "zenoh"
 USERS = ZENOH_DIR / "users.example.txt"

@@ -9,9 +9,9 @@ from collections.abc import Callable, Iterator
 
 import pytest
 
-from palanquin.config.network import NetworkConfig
-from palanquin.wire import Decoder
-from palanquin.zenoh_bus import ZenohBus
+from contract.config.network import NetworkConfig
+from contract.wire import Decoder
+from contract.zenoh_bus import ZenohBus
 
 FLEET = "drv"
 N_ROBOTS = 2

@@ -8,10 +8,10 @@ from pathlib import Path
 import pytest
 
 import palanquin
+from contract.config.driver import DriverConfig, parse_driver
+from contract.config.fleet import load_fleet
+from contract.config.loader import ConfigError, Section
 from palanquin.commands.drive import resolve_url
-from palanquin.config.driver import DriverConfig, parse_driver
-from palanquin.config.fleet import load_fleet
-from palanquin.config.loader import ConfigError, Section
 
 FLEET = """
 fleet: t

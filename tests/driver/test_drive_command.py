@@ -8,10 +8,10 @@ import sys
 
 import numpy as np
 
-from palanquin import keys
-from palanquin.config.network import NetworkConfig
-from palanquin.messages import Command, CommandMode
-from palanquin.zenoh_bus import ZenohBus
+from contract import keys
+from contract.config.network import NetworkConfig
+from contract.messages import Command, CommandMode
+from contract.zenoh_bus import ZenohBus
 from sim.rest import FirstOrderRobot, RestEmulation
 from tests.driver.conftest import decoder, free_port, wait_for
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import palanquin
-from palanquin.config.fleet import load_fleet
-from palanquin.messages import Command, CommandMode
+from contract.config.fleet import load_fleet
+from contract.messages import Command, CommandMode
 from robotino_driver.rest import RobotinoRest
 from sim.rest import WATCHDOG_S, FirstOrderRobot, OmniGeometry, RestEmulation, SimulatedRobotLink
 from sim.simulator import Simulator

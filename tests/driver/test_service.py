@@ -16,9 +16,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from palanquin import keys
-from palanquin.config.driver import DriverConfig
-from palanquin.messages import Bumper, Command, CommandMode, Odometry, PoseFrame, Scan, Telemetry
+from contract import keys
+from contract.config.driver import DriverConfig
+from contract.messages import Bumper, Command, CommandMode, Odometry, PoseFrame, Scan, Telemetry
 from robotino_driver.driver import world_to_robot
 from robotino_driver.service import DriverService, laser_key, release_key, status_key
 from sim.rest import WATCHDOG_S, FirstOrderRobot, RestEmulation

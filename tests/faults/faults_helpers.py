@@ -16,12 +16,12 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from palanquin import keys
-from palanquin.config.fleet import FleetConfig
-from palanquin.config.network import NetworkConfig
-from palanquin.messages import Command, Telemetry
-from palanquin.wire import Decoder
-from palanquin.zenoh_bus import ZenohBus
+from contract import keys
+from contract.config.fleet import FleetConfig
+from contract.config.network import NetworkConfig
+from contract.messages import Command, Telemetry
+from contract.wire import Decoder
+from contract.zenoh_bus import ZenohBus
 
 _TICK = threading.Event()  # never set: wait(x) is a pause between checks
 PALANQUIN = (sys.executable, "-m", "palanquin.cli")

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 from faults_helpers import Children, Listener, free_port, port_open, wait_for, write_zenoh_peer_file
 
-from palanquin.config.scenario import load_scenario
+from contract.config.scenario import load_scenario
 from palanquin.latency.relay import Impairment, TcpRelay
 
 TS = "0.2"

@@ -19,7 +19,7 @@ import csv
 import numpy as np
 import pytest
 
-from palanquin.config.scenario import load_scenario
+from contract.config.scenario import load_scenario
 from palanquin.swarm import run_swarm
 
 SCENARIO = "formation_acquisition"

@@ -14,10 +14,10 @@ import csv
 
 import numpy as np
 
-from palanquin.config.scenario import load_scenario
+from contract.config.scenario import load_scenario
 from palanquin.runner import run
+from palanquin.sim_service import rendered_localization
 from palanquin.swarm import run_swarm
-from sim.peer import rendered_localization
 
 SCENARIO = "formation_acquisition"
 SWARM_DURATION_S = 10.0  # 50 lockstep steps: the swarm case stays short

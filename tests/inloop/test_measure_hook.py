@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from palanquin.config.loader import ConfigError
-from palanquin.config.scenario import load_scenario
-from palanquin.messages import PoseFrame
+from contract.config.loader import ConfigError
+from contract.config.scenario import load_scenario
+from contract.messages import PoseFrame
 from palanquin.runner import run
 from palanquin.swarm import plan_swarm
 

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from palanquin.config.network import NetworkConfig
+from contract.config.network import NetworkConfig
+from contract.wire import Decoder
+from contract.zenoh_bus import ZenohBus
 from palanquin.latency.probe import ProbeResponder
-from palanquin.wire import Decoder
-from palanquin.zenoh_bus import ZenohBus
 
 _HERE = str(Path(__file__).resolve().parent)
 if _HERE not in sys.path:

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from conftest import FLEET, Responder, client
 
-from palanquin.bus import MemoryHub
+from contract.bus import MemoryHub
+from contract.messages import Iterate, Plan, Probe
+from contract.wire import Decoder, encode
 from palanquin.latency.probe import Prober, ProbeResponder, estimate_offset, link_stats, probe_values
 from palanquin.latency.relay import Impairment, TcpRelay, parse_hostport
-from palanquin.messages import Iterate, Plan, Probe
-from palanquin.wire import Decoder, encode
 
 
 def synthetic_trips(offset_s: float, out_s: np.ndarray, back_s: np.ndarray, hold_s: np.ndarray) -> np.ndarray:

@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
+from contract.messages import Telemetry
 from palanquin.latency.steps import StepLog, warmup_steps
 from palanquin.latency.sweep import DEFAULTS, MAX_RUN_S, STEPS_PER_RUN, default_duration_s
-from palanquin.messages import Telemetry
 
 
 def test_the_warm_up_is_the_first_second_of_steps_and_at_least_two() -> None:

@@ -6,9 +6,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from contract.config.camera import CameraConfig, ReferenceMarker
 from localization.calibration import CharucoSpec, FloorCalibration, Intrinsics, calibrate_floor
 from localization.detector import MarkerDetector
-from palanquin.config.camera import CameraConfig, ReferenceMarker
 from sim.camera import CameraModel, OverheadCamera, Patch, RenderSettings, intrinsics_for_fov, look_at
 
 W, H = 1280, 720

@@ -17,9 +17,9 @@ from loc_scenes import (
     wrap,
 )
 
+from contract.config.camera import CameraConfig
 from localization.floor import FloorProjector
 from localization.service import Localizer
-from palanquin.config.camera import CameraConfig
 from sim.camera import Occluder
 
 MARKERS = [1, 2, 3, 4, 5]

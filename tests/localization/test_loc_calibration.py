@@ -23,6 +23,8 @@ from loc_scenes import (
     wrap,
 )
 
+from contract.config.camera import CameraConfig
+from contract.config.loader import ConfigError
 from localization.calibration import (
     CalibrationError,
     FloorCalibration,
@@ -36,8 +38,6 @@ from localization.calibration import (
 )
 from localization.detector import MarkerDetector
 from localization.service import Localizer
-from palanquin.config.camera import CameraConfig
-from palanquin.config.loader import ConfigError
 
 
 @pytest.fixture(scope="module")

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import yaml
 
-from palanquin.config.camera import CameraConfig
-from palanquin.config.fleet import load_fleet
-from palanquin.config.loader import ConfigError
+from contract.config.camera import CameraConfig
+from contract.config.fleet import load_fleet
+from contract.config.loader import ConfigError
 
 FLEETS = Path(__file__).resolve().parents[2] / "palanquin" / "data" / "fleets"
 

@@ -14,9 +14,9 @@ import numpy as np
 
 from agent.core import SdmpcAgent
 from agent.reference import Reference
-from localization.inloop import RenderedLocalization
-from palanquin.config.scenario import ScenarioConfig, load_scenario
-from palanquin.messages import PoseFrame
+from contract.config.scenario import ScenarioConfig, load_scenario
+from contract.messages import PoseFrame
+from palanquin.inloop import RenderedLocalization
 from sim.simulator import Simulator
 
 

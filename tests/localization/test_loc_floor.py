@@ -7,9 +7,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from loc_scenes import camera_model, floor_from_render, renderer, true_intrinsics, wrap
 
+from contract.config.camera import CameraConfig
 from localization.floor import FloorProjector, fit_squares, square_corners
 from localization.service import Localizer
-from palanquin.config.camera import CameraConfig
 
 CAM = camera_model("rolled")
 PROJ = FloorProjector(CAM.camera_matrix, CAM.dist_coeffs, CAM.rvec, CAM.tvec, 0.45, 0.15)

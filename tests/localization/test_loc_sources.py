@@ -9,6 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
+from contract.config.loader import ConfigError
+from contract.messages import CameraImage, ImageEncoding
 from localization.sources import (
     CAPTURE_TIMES_FILE,
     ImageFolderSource,
@@ -18,8 +20,6 @@ from localization.sources import (
     decode_camera_image,
     open_source,
 )
-from palanquin.config.loader import ConfigError
-from palanquin.messages import CameraImage, ImageEncoding
 from sim.camera import to_camera_image
 
 

@@ -13,13 +13,13 @@ import numpy as np
 import yaml
 from loc_scenes import camera_model, floor_from_render, random_robots, renderer, true_intrinsics, visible
 
+from contract import keys
+from contract.config.network import NetworkConfig
+from contract.messages import PoseFrame
+from contract.wire import Decoder
+from contract.zenoh_bus import ZenohBus
 from localization.calibration import write_floor, write_intrinsics
-from palanquin import keys
 from palanquin.cli import main
-from palanquin.config.network import NetworkConfig
-from palanquin.messages import PoseFrame
-from palanquin.wire import Decoder
-from palanquin.zenoh_bus import ZenohBus
 from sim.camera import to_camera_image
 
 FLEETS = Path(__file__).resolve().parents[2] / "palanquin" / "data" / "fleets"

@@ -9,7 +9,7 @@ import csv
 import numpy as np
 import pytest
 
-from palanquin.config.scenario import load_scenario
+from contract.config.scenario import load_scenario
 from palanquin.runner import run
 from palanquin.swarm import run_swarm
 

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from agent.node import AgentNode
-from palanquin import keys
-from palanquin.bus import MemoryHub
-from palanquin.config.scenario import load_scenario
-from palanquin.messages import Iterate, Plan
-from palanquin.wire import Decoder, Reason
+from contract import keys
+from contract.bus import MemoryHub
+from contract.config.scenario import load_scenario
+from contract.messages import Iterate, Plan
+from contract.wire import Decoder, Reason
 
 
 @pytest.mark.parametrize("scheme", ["sdmpc", "idmpc"])

@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from palanquin.config.scenario import load_scenario, resolve
+from contract.config.loader import resolve
+from contract.config.scenario import load_scenario
 from palanquin.evidence import summarize
 from palanquin.runner import RunResult, run
 

@@ -7,9 +7,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from contract.geometry import convex_hull
+from contract.support import aligned, supports_hold
 from sim.contact import UnilateralContactSolver
 from sim.fem import PlateMaterial
-from sim.plate import FlexiblePlate, aligned, convex_hull, supports_hold
+from sim.plate import FlexiblePlate
 
 PLATE = FlexiblePlate((2.0, 1.3), 15.0, PlateMaterial(8e9, 0.3, 0.012), (20, 13))
 W = PLATE.weight_n

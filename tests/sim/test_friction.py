@@ -6,9 +6,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from palanquin.config.fleet import FleetConfig
-from palanquin.config.scenario import load_scenario
-from palanquin.messages import Command, CommandMode
+from contract.config.fleet import FleetConfig
+from contract.config.scenario import load_scenario
+from contract.messages import Command, CommandMode
 from sim.friction import creep_slip_speed, friction_force, friction_force_and_jacobian, friction_jacobian
 from sim.simulator import Simulator
 

@@ -5,10 +5,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from agent.model import RobotModel
-from palanquin.config.scenario import builtin_names, load_scenario
-from palanquin.config.world import Obstacle, ScannerConfig, SensorsConfig, WorldConfig
-from palanquin.messages import Command, CommandMode
+from contract.config.loader import builtin_names
+from contract.config.scenario import load_scenario
+from contract.config.world import Obstacle, ScannerConfig, SensorsConfig, WorldConfig
+from contract.messages import Command, CommandMode
+from contract.model import RobotModel
 from sim.simulator import PlateEvent, Simulator
 
 

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import yaml
 
-from palanquin.config.loader import ConfigError
-from palanquin.config.scenario import builtin_dir, load_scenario
+from contract.config.loader import ConfigError, builtin_dir
+from contract.config.scenario import load_scenario
 
 BASE = yaml.safe_load((builtin_dir("scenarios") / "plate_hold.yaml").read_text())
 

@@ -26,11 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
-from palanquin import keys
-from palanquin.config.scenario import load_scenario
-from palanquin.messages import Command, CommandMode, PoseFrame, Telemetry
-from palanquin.wire import Decoder
-from palanquin.zenoh_bus import ZenohBus
+from contract import keys
+from contract.config.scenario import load_scenario
+from contract.messages import Command, CommandMode, PoseFrame, Telemetry
+from contract.wire import Decoder
+from contract.zenoh_bus import ZenohBus
 
 STOP: list[int] = []
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from palanquin.messages import Telemetry
+from contract.messages import Telemetry
 from palanquin.swarm import StepObserver, SwarmError, TelemetryLog, run_swarm
 
 STANDIN = (sys.executable, str(Path(__file__).with_name("standin.py")))

@@ -17,11 +17,11 @@ import numpy as np
 import pytest
 import zenoh
 
-from palanquin.config.scenario import load_scenario
-from palanquin.messages import Command, Plan
+from contract.config.scenario import load_scenario
+from contract.messages import Command, Plan
+from contract.wire import Decoder, Envelope
 from palanquin.runner import run
 from palanquin.swarm import free_port, run_swarm, tcp_accepts
-from palanquin.wire import Decoder, Envelope
 
 SCENARIO = "formation_acquisition"
 DURATION_S = 6.0  # 30 steps at T_s = 0.2 s: enough to see every message type every step
