@@ -1,7 +1,7 @@
 # Example fleet file for a real lab: install.sh copies it to /etc/palanquin/fleet.yaml (once; your
 # edits are kept). Every robot, the camera PC and the lab router read this same file.
 # Five Robotinos: four at the corners of a 1.6 m x 1.0 m rectangle and one in the middle (paper
-# Section 4.2), as palanquin/data/fleets/five_plate.yaml.
+# Section 4.2), as contract/data/fleets/five_plate.yaml.
 fleet: lab                 # Zenoh key prefix palanquin/lab/...; deploy/zenoh/router-secure.json5 uses it
 robot:
   mass_kg: 20.0            # Robotino 3 with beam, about 20 kg
