@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import pytest
 
-import palanquin
 from contract.config.driver import DriverConfig, parse_driver
 from contract.config.fleet import load_fleet
-from contract.config.loader import ConfigError, Section
+from contract.config.loader import ConfigError, Section, builtin_dir
 from palanquin.commands.drive import resolve_url
 
 FLEET = """
@@ -76,5 +74,5 @@ def test_urls_of_robots_not_in_the_fleet_and_bad_overrides_are_config_errors(tmp
 
 
 def test_the_shipped_fleet_files_load_with_their_driver_section():
-    for path in sorted((Path(palanquin.__file__).parent / "data" / "fleets").glob("*.yaml")):
+    for path in sorted(builtin_dir("fleets").glob("*.yaml")):
         assert load_fleet(path).driver.rate_hz > 5.0

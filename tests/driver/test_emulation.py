@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-import palanquin
 from contract.config.fleet import load_fleet
+from contract.config.loader import builtin_dir
 from contract.messages import Command, CommandMode
 from robotino_driver.rest import RobotinoRest
 from sim.rest import WATCHDOG_S, FirstOrderRobot, OmniGeometry, RestEmulation, SimulatedRobotLink
@@ -135,7 +135,7 @@ def test_a_killed_api_refuses_connections_and_comes_back_on_the_same_port():
 
 
 def test_simulated_robot_link_carries_rest_commands_into_the_simulator_and_its_state_back():
-    fleet = load_fleet(f"{palanquin.__path__[0]}/data/fleets/four_rectangle.yaml")
+    fleet = load_fleet(builtin_dir("fleets") / "four_rectangle.yaml")
     sim = Simulator(fleet, fleet.offsets_m)
     link = SimulatedRobotLink(sim.positions[0], yaw_rad=math.pi / 2)  # robot 0 faces world +y
     with RestEmulation(link) as emu:
