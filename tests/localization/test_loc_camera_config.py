@@ -10,9 +10,9 @@ import yaml
 
 from contract.config.camera import CameraConfig
 from contract.config.fleet import load_fleet
-from contract.config.loader import ConfigError
+from contract.config.loader import ConfigError, builtin_dir
 
-FLEETS = Path(__file__).resolve().parents[2] / "palanquin" / "data" / "fleets"
+FLEETS = builtin_dir("fleets")
 
 
 def _fleet_with_camera(tmp_path: Path, camera: dict) -> Path:

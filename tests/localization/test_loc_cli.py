@@ -23,11 +23,12 @@ from loc_scenes import (
     wrap,
 )
 
+from contract.config.loader import builtin_dir
 from localization.calibration import write_floor, write_intrinsics
 from localization.sources import CAPTURE_TIMES_FILE
 from palanquin.cli import main
 
-FLEETS = Path(__file__).resolve().parents[2] / "palanquin" / "data" / "fleets"
+FLEETS = builtin_dir("fleets")
 
 
 def _write_fleet(path: Path, references=REFERENCES, **camera) -> Path:

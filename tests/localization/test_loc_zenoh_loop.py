@@ -7,13 +7,13 @@ from __future__ import annotations
 import socket
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import yaml
 from loc_scenes import camera_model, floor_from_render, random_robots, renderer, true_intrinsics, visible
 
 from contract import keys
+from contract.config.loader import builtin_dir
 from contract.config.network import NetworkConfig
 from contract.messages import PoseFrame
 from contract.wire import Decoder
@@ -22,7 +22,7 @@ from localization.calibration import write_floor, write_intrinsics
 from palanquin.cli import main
 from sim.camera import to_camera_image
 
-FLEETS = Path(__file__).resolve().parents[2] / "palanquin" / "data" / "fleets"
+FLEETS = builtin_dir("fleets")
 TIMEOUT_S = 20.0
 
 
