@@ -108,6 +108,16 @@ class Subscription:
             self.bus.stats.accepted += len(out)
         return out
 
+    def take_raw(self) -> list[tuple[str, bytes, float]]:
+        """Every queued sample as it arrived, ``(key, bytes, recv_time_s)``, oldest first, not
+        decoded (a recorder keeps what travelled, also what the decoder would reject)."""
+        if not self._queue:
+            return []
+        with self.bus._cond:
+            raw = list(self._queue)
+            self._queue.clear()
+        return raw
+
     def latest(self) -> Received | None:
         """The newest valid sample queued (the rest are discarded), or None."""
         got = self.take()

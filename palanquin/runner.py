@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Generator, Iterable
+from pathlib import Path
 
 from agent.node import AgentNode, Wait
 from contract.bus import Fault, MemoryHub
@@ -29,6 +30,7 @@ def run(
     faults: Iterable[Fault] = (),
     seed: int = 0,
     measure: Measure | None = None,
+    record: Path | None = None,
 ) -> RunResult:
     """Run ``scenario`` with the scheme of its fleet's controller section.
 
@@ -36,6 +38,8 @@ def run(
     ``measure`` (truth frame -> measured frame) puts localization in the loop: the agents get
     what it returns, the evidence stays the truth. For the simulator's rendered camera and the
     localizer: ``run(scenario, measure=palanquin.sim_service.rendered_localization(scenario).measure)``.
+    ``record``: an MCAP file that gets every message on the network, as ``palanquin record``
+    writes it (docs/recording.md); the clock in the headers is the virtual one, k T_s.
     """
     fleet = scenario.fleet
     ts = fleet.controller.ts_s
@@ -44,18 +48,34 @@ def run(
     decoder = Decoder.for_fleet(fleet)
     world = SimNode(scenario, hub.connect(decoder), measure=measure)
     agents = [AgentNode(fleet, rid, hub.connect(decoder), lockstep=True) for rid in fleet.ids]
+    recording = tap = None
+    if record is not None:
+        from palanquin.recording.recorder import Recording, Tap
+
+        plate = scenario.plate
+        recording = Recording(Path(record), fleet, plate_size_m=None if plate is None else plate.size_m,
+                              plate_thickness_m=None if plate is None else plate.thickness_m)
+        tap = Tap(hub.connect(decoder, queue_depth=fleet.recording.queue_depth), fleet, recording)
     t0 = time.perf_counter()
-    for k in range(steps):
-        hub.set_step(k)
-        world.publish_frame()
-        frames = [a.latest_pose() for a in agents]
-        drive_lockstep([a.step(f) for a, f in zip(agents, frames, strict=True) if f is not None])
-        world.advance()
-    hub.set_step(steps)
-    result = world.result(time.perf_counter() - t0)
-    for a in agents:
-        a.close()
-    world.close()
+    try:
+        for k in range(steps):
+            hub.set_step(k)
+            world.publish_frame()
+            frames = [a.latest_pose() for a in agents]
+            drive_lockstep([a.step(f) for a, f in zip(agents, frames, strict=True) if f is not None])
+            world.advance()
+            if tap is not None:
+                tap.drain()
+        hub.set_step(steps)
+        result = world.result(time.perf_counter() - t0)
+        for a in agents:
+            a.close()
+        world.close()
+        if tap is not None:
+            tap.drain()
+    finally:
+        if recording is not None:
+            recording.close()
     return result
 
 

@@ -65,6 +65,7 @@ START_TIMEOUT_S = 60.0  # the sim must listen and show its token within this [s]
 PORT_ATTEMPTS = 3  # a free port can be taken between our probe and the sim's bind
 STDERR_TAIL_LINES = 20
 PR_SET_PDEATHSIG = 1
+RECORDING_FILE = "run.mcap"  # what --record writes into the run directory
 
 # Run as `python -c PRELUDE PARENT_PID ARGV...`: ask the kernel for SIGKILL when the parent
 # dies, give up if it already has, then become the real command (same pid, same group).
@@ -443,6 +444,7 @@ class SwarmPlan:
     with_localization: bool = False  # camera -> palanquin localize -> agents
     with_driver: bool = False  # agents -> palanquin drive -> REST emulation -> simulator
     fleet_file: str = ""  # the fleet file localize and drive read
+    record: bool = False  # a `palanquin record` child writes DIR/run.mcap
 
 
 def plan_swarm(
@@ -459,6 +461,7 @@ def plan_swarm(
     extra_agent_args: Sequence[str] = (),
     with_localization: bool = False,
     with_driver: bool = False,
+    record: bool = False,
 ) -> tuple[SwarmPlan, ScenarioConfig]:
     """Load and check the scenario and overrides (ConfigError on bad input); the children's
     arguments. Returns ``(plan, scenario)``, ``scenario`` with the overrides applied."""
@@ -507,7 +510,7 @@ def plan_swarm(
         scenario=name, fleet=fleet.name, robot_ids=fleet.ids, scheme=scheme_name, lockstep=lockstep,
         common_args=tuple(common), sim_args=tuple(sim_args) + tuple(extra_sim_args),
         agent_args=tuple(extra_agent_args), out=out_dir, with_localization=with_localization,
-        with_driver=with_driver, fleet_file=fleet_file,
+        with_driver=with_driver, fleet_file=fleet_file, record=record,
     )
     return plan, scenario
 
@@ -532,6 +535,7 @@ def run_swarm(
     handle_signals: bool = True,
     with_localization: bool = False,
     with_driver: bool = False,
+    record: bool = False,
 ) -> dict:
     """Run a scenario as a swarm of processes and return the run's summary (as in summary.json).
 
@@ -569,6 +573,9 @@ def run_swarm(
     with_driver : bool
         The sim serves each robot's REST API and takes the velocities from there; one ``palanquin
         drive`` process per robot drives it from the agents' commands. Real time only.
+    record : bool
+        A ``palanquin record`` process, started before the agents (the swarm waits for its token),
+        writes every message of the run to ``out/run.mcap`` (docs/recording.md).
 
     Returns
     -------
@@ -591,6 +598,7 @@ def run_swarm(
         duration_s=duration_s, ts_s=ts_s, out=out, listen=listen,
         extra_sim_args=(*extra_sim_args, *(("--mode", "router") if connect_via is not None else ())),
         extra_agent_args=extra_agent_args, with_localization=with_localization, with_driver=with_driver,
+        record=record,
     )
     duration = duration_s or scenario.duration_s
     if timeout_s is None:
@@ -674,7 +682,10 @@ def _run(
         while sim_key not in sim_watch.alive():
             _check(sup, stop, sim, start_deadline, "start", "the sim's liveliness token did not appear")
             bus.wait([sim_watch], time.monotonic() + POLL_S)
-        # 3. The lab's services the sim asked for: the localizer, one driver per robot.
+        # 3. The recorder (subscribed before anything of step 0 is sent), the lab's services the
+        #    sim asked for: the localizer, one driver per robot.
+        if plan.record:
+            _start_recorder(sup, plan, palanquin, endpoint, fleet, bus, stop, sim, start_timeout_s)
         _start_lab(sup, plan, palanquin, endpoint, fleet)
         # 4. One agent per robot.
         agents = []
@@ -725,8 +736,27 @@ def _run(
         "processes": [c.describe() for c in sup.children],
         "logs": "logs",
     }
+    if plan.record:
+        summary["swarm"]["recording"] = RECORDING_FILE
     summary_path.write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def _start_recorder(sup: Supervisor, plan: SwarmPlan, palanquin: Sequence[str], endpoint: str, fleet, bus,
+                    stop: _StopSignal, sim: Child, start_timeout_s: float) -> Child:
+    """``palanquin record`` into DIR/run.mcap; returns once its liveliness token is seen."""
+    scheme_args = [a for a in plan.common_args if a not in ("--lockstep", "--realtime")]
+    child = sup.start("record", [*palanquin, "record", "--scenario", plan.scenario, *scheme_args,
+                                 "--connect", endpoint, "--listen", AGENT_LISTEN,
+                                 "--out", str(plan.out / RECORDING_FILE)])
+    key = keys.alive(fleet.name, "tool", "recorder")
+    watch = bus.watch_alive(key)
+    deadline = time.monotonic() + start_timeout_s
+    while key not in watch.alive():
+        _check(sup, stop, sim, deadline, "start", "the recorder's liveliness token did not appear")
+        bus.wait([watch], time.monotonic() + POLL_S)
+    watch.close()
+    return child
 
 
 def _start_lab(sup: Supervisor, plan: SwarmPlan, palanquin: Sequence[str], endpoint: str, fleet) -> None:
@@ -866,5 +896,5 @@ def _jsonable(plan: SwarmPlan) -> dict:
         "lockstep": plan.lockstep, "common_args": list(plan.common_args), "sim_args": list(plan.sim_args),
         "agent_args": list(plan.agent_args), "out": str(plan.out),
         "with_localization": plan.with_localization, "with_driver": plan.with_driver,
-        "fleet_file": plan.fleet_file,
+        "fleet_file": plan.fleet_file, "record": plan.record,
     }

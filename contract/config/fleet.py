@@ -10,6 +10,7 @@ One fleet file describes a real (or simulated) formation. Its top-level keys::
     camera: {...}           # overhead camera and calibration     (config/camera.py)
     driver: {...}           # Robotino driver rates and limits    (config/driver.py)
     navigation: {...}       # optional: mapping, planning, timing (config/navigation.py)
+    recording: {...}        # optional: MCAP recorder and live view   (config/recording.py)
 
 Each value below carries its unit and a one-line reason for its default.
 """
@@ -27,6 +28,7 @@ from contract.config.driver import DriverConfig, parse_driver
 from contract.config.loader import ConfigError, Section, read_yaml, resolve
 from contract.config.navigation import NavigationConfig, parse_navigation
 from contract.config.network import NetworkConfig, parse_network
+from contract.config.recording import RecordingConfig, parse_recording
 
 SCHEMES = ("sdmpc", "idmpc", "central")
 _ID = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
@@ -116,6 +118,7 @@ class FleetConfig:
     driver: DriverConfig = field(default_factory=DriverConfig)
     navigation: NavigationConfig | None = None  # None: track the mission's setpoint directly
     source: str = "<defaults>"
+    recording: RecordingConfig = field(default_factory=RecordingConfig)
 
     @property
     def n(self) -> int:
@@ -176,13 +179,15 @@ def parse_fleet(section: Section) -> FleetConfig:
     network = parse_network(section.section("network", {}))
     camera = parse_camera(section.section("camera", {}))
     driver = parse_driver(section.section("driver", {}))
+    recording = parse_recording(section.section("recording", {}))
     navigation = None
     if section.has("navigation"):
         offsets = np.array([r.offset_m for r in robots])
         navigation = parse_navigation(section.section("navigation"), tuple(r.id for r in robots), offsets,
                                       0.5 * robot.diameter_m)
     section.done()
-    return FleetConfig(name, robots, robot, controller, network, camera, driver, navigation, section.file)
+    return FleetConfig(name, robots, robot, controller, network, camera, driver, navigation, section.file,
+                       recording=recording)
 
 
 def load_fleet(path: str | Path) -> FleetConfig:

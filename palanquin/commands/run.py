@@ -20,6 +20,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--iterations", type=int, help="IDMPC iterations per step (n_max)")
     p.add_argument("--duration", type=float, help="simulated duration [s] (default: the scenario's)")
     p.add_argument("--out", type=Path, help="run directory (default runs/<scenario>-<scheme>)")
+    p.add_argument("--record", action="store_true",
+                   help="also write every message of the run to DIR/run.mcap (docs/recording.md)")
     p.set_defaults(func=main)
 
 
@@ -35,7 +37,8 @@ def main(args: argparse.Namespace) -> int:
 
         raise ConfigError("command line", "--duration", f"must be > 0, got {args.duration}")
     out = args.out or Path("runs") / f"{scenario.name}-{fleet.controller.scheme}"
-    result = run(scenario, duration_s=args.duration)
+    recording = out / "run.mcap" if args.record else None
+    result = run(scenario, duration_s=args.duration, record=recording)
     summary = write_run(result, out)
     print(
         f"{scenario.name} [{fleet.controller.scheme}] {summary['steps']} steps: "
@@ -43,5 +46,6 @@ def main(args: argparse.Namespace) -> int:
         f"formation rms {summary['formation_error_rms_m']:.3f} m, "
         f"solve median {summary['solve_time_us']['median']:.0f} us"
     )
-    print(f"evidence in {out}/: summary.json, trace.csv, {', '.join(summary['pictures'])}")
+    print(f"evidence in {out}/: summary.json, trace.csv, {', '.join(summary['pictures'])}"
+          + (", run.mcap" if recording is not None else ""))
     return 0

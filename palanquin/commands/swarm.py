@@ -48,6 +48,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--with-driver", action="store_true",
                    help="agents -> drivers -> emulated REST -> simulator: one `palanquin drive` per robot "
                    "against the sim's REST emulation of it; implies --realtime")
+    p.add_argument("--record", action="store_true",
+                   help="write every message of the run (and Foxglove channels derived from them) to "
+                   "DIR/run.mcap; see docs/recording.md")
     p.set_defaults(func=main)
 
 
@@ -61,6 +64,7 @@ def main(args: argparse.Namespace) -> int:
             args.scenario, scheme=args.scheme, iterations=args.iterations, lockstep=args.lockstep,
             duration_s=args.duration, ts_s=args.ts, listen=tuple(args.listen), out=args.out,
             timeout_s=args.timeout, with_localization=args.with_localization, with_driver=args.with_driver,
+            record=args.record,
         )
     except SwarmInterrupted as exc:
         print(f"palanquin swarm: {exc}", file=sys.stderr)
