@@ -77,6 +77,7 @@ def main(
     stop: threading.Event | None = None,
     with_localization: bool = False,
     with_driver: bool = False,
+    wait_for: tuple[tuple[str, str], ...] = (),
 ) -> int:
     """Run the scenario as a peer until done; write the run directory. Returns an exit code.
 
@@ -85,7 +86,8 @@ def main(
     ``palanquin localize`` (its token ``alive/localization/cam0``) at the start.
     ``with_driver`` (real time only): serve each robot's REST API on 127.0.0.1, write the URLs
     to ``out/rest.json``, wait for every driver's token, and drive the robots by what arrives
-    over REST. Both files exist before the sim's own token appears.
+    over REST. Both files exist before the sim's own token appears. ``wait_for``: more
+    (role, id) liveliness tokens the start barrier waits for (``tool/recorder``, say).
     """
     if with_driver and lockstep:
         raise ConfigError("command line", "--with-driver", "needs real time (--realtime): the REST "
@@ -94,6 +96,7 @@ def main(
     fleet = scenario.fleet
     render = None
     wanted = {keys.alive(fleet.name, "agent", rid) for rid in fleet.ids}
+    wanted |= {keys.alive(fleet.name, role, sid) for role, sid in wait_for}
     out.mkdir(parents=True, exist_ok=True)
     if with_localization:
         loop = rendered_localization(scenario)

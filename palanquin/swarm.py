@@ -503,6 +503,7 @@ def plan_swarm(
     sim_args = ["--duration", repr(float(duration_s))] if duration_s is not None else []
     sim_args += ["--with-localization"] if with_localization else []
     sim_args += ["--with-driver"] if with_driver else []
+    sim_args += ["--wait-for", "tool/recorder"] if record else []
     scheme_name = fleet.controller.scheme
     out_dir = Path(out) if out is not None else Path("runs") / f"{scenario.name}-{scheme_name}-swarm"
     out_dir = out_dir.resolve()

@@ -9,6 +9,7 @@ Example (every key optional; the values shown are the defaults)::
       queue_depth: 65536      # the recorder's subscription queue [messages]
       poll_s: 0.05            # the recorder's loop wakes at least this often [s]
       view_port: 8765         # default port of `palanquin view` (Foxglove's own default)
+      view_republish_s: 1.0   # `palanquin view` sends the newest map, path, reference again this often
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ class RecordingConfig:
     queue_depth: int = 1 << 16  # ~10 min of a 5-robot fleet's messages at 5 Hz if the disk stalls
     poll_s: float = 0.05  # drains the queue at 20 Hz: far below the queue's capacity
     view_port: int = 8765  # the Foxglove app's default WebSocket port
+    view_republish_s: float = 1.0  # no latching on the WebSocket: a late viewer gets the map in 1 s
 
 
 def parse_recording(s: Section) -> RecordingConfig:
@@ -41,6 +43,7 @@ def parse_recording(s: Section) -> RecordingConfig:
         queue_depth=s.integer("queue_depth", d.queue_depth, ge=16, le=1 << 24),
         poll_s=s.number("poll_s", d.poll_s, gt=0.0, le=1.0),
         view_port=s.integer("view_port", d.view_port, ge=1, le=65535),
+        view_republish_s=s.number("view_republish_s", d.view_republish_s, gt=0.0, le=3600.0),
     )
     s.done()
     return cfg

@@ -31,12 +31,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--with-driver", action="store_true",
                    help="serve each robot's Robotino REST API on 127.0.0.1 (URLs in OUT/rest.json) and "
                    "drive the robots by what arrives there; implies --realtime")
+    p.add_argument("--wait-for", action="append", default=[], metavar="ROLE/ID",
+                   help="also wait for this liveliness token before the first step (repeatable), e.g. "
+                   "tool/recorder: nothing of the run is sent before that service is listening")
     p.set_defaults(func=main)
 
 
 def main(args: argparse.Namespace) -> int:
+    from contract import keys
+    from contract.config.loader import ConfigError
     from palanquin import sim_service
 
+    wait_for = []
+    for j, item in enumerate(args.wait_for):
+        role, _, sid = item.partition("/")
+        try:
+            wait_for.append((role, sid, keys.alive("x", role, sid)))
+        except ValueError as exc:
+            raise ConfigError("command line", f"--wait-for[{j}]", f"must be ROLE/ID ({exc})") from None
     scenario = load_scenario_with(args, args.scenario)
     if args.with_driver:
         args.lockstep = False  # the REST path has no step index: real time only
@@ -46,4 +58,5 @@ def main(args: argparse.Namespace) -> int:
         return sim_service.main(scenario, bus, lockstep=args.lockstep,
                          duration_s=args.duration or scenario.duration_s,
                          out=out, start_timeout_s=args.start_timeout, stop=stop,
-                         with_localization=args.with_localization, with_driver=args.with_driver)
+                         with_localization=args.with_localization, with_driver=args.with_driver,
+                         wait_for=tuple((role, sid) for role, sid, _ in wait_for))

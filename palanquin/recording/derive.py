@@ -141,6 +141,11 @@ def points(xy: np.ndarray, z: float = 0.0) -> list[fm.Point3]:
     return [fm.Point3(x=float(p[0]), y=float(p[1]), z=z) for p in np.asarray(xy, dtype=float)]
 
 
+def step_metadata(k: int) -> list[fm.KeyValuePair]:
+    """The step k an entity shows, as entity metadata (the Foxglove app lists it on hover)."""
+    return [fm.KeyValuePair(key="k", value=str(int(k)))]
+
+
 def message_time_s(msg: Message, send_time_s: float) -> float:
     """The time a message is about: its capture/measurement time where it has one, else the
     header's send time [s]."""
@@ -215,14 +220,14 @@ class Deriver:
             self._pose_frame(msg, t_s, t_ns)
         elif isinstance(msg, Plan):
             self._line(self.plans, f"plan/{self.name(msg.robot)}", msg.states[:, :2], colour(msg.robot), t_s,
-                       t_ns, 0.02)
+                       t_ns, 0.02, k=msg.k)
         elif isinstance(msg, Iterate):
             self._iterate(msg, t_s, t_ns)
         elif isinstance(msg, Reference):
             self._reference(msg, t_s, t_ns)
         elif isinstance(msg, Path):
             self._line(self.path, "path", msg.waypoints_m, fm.Color(r=1.0, g=0.55, b=0.0, a=1.0), t_s, t_ns,
-                       0.03)
+                       0.03, k=msg.k)
         elif isinstance(msg, Map):
             self._map(msg, t_s, t_ns)
         elif isinstance(msg, PlateTruth):
@@ -267,12 +272,12 @@ class Deriver:
         self.derived += 3
 
     def _line(self, channel, entity: str, xy: np.ndarray, color: fm.Color, t_s: float, t_ns: int,
-              thickness: float, z: float = 0.02, loop: bool = False) -> None:
-        line = fm.LinePrimitive(
-            type=fm.LinePrimitiveLineType.LineLoop if loop else fm.LinePrimitiveLineType.LineStrip,
-            pose=pose(0.0, 0.0), thickness=thickness, points=points(xy, z), color=color)
-        channel.log(fm.SceneUpdate(entities=[fm.SceneEntity(timestamp=stamp(t_s), frame_id=FRAME, id=entity,
-                                                            lines=[line])]), log_time=t_ns)
+              thickness: float, z: float = 0.02, k: int = 0) -> None:
+        line = fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineStrip, pose=pose(0.0, 0.0),
+                                thickness=thickness, points=points(xy, z), color=color)
+        channel.log(fm.SceneUpdate(entities=[fm.SceneEntity(
+            timestamp=stamp(t_s), frame_id=FRAME, id=entity, lines=[line], metadata=step_metadata(k))]),
+            log_time=t_ns)
         self.derived += 1
 
     def _iterate(self, it: Iterate, t_s: float, t_ns: int) -> None:
@@ -282,11 +287,11 @@ class Deriver:
             return
         v = it.v_prev + np.cumsum(it.du, axis=0)
         xy = f.positions[it.robot] + self.ts_s * np.vstack([np.zeros(2), np.cumsum(v, axis=0)])
-        self._line(self.plans, f"plan/{self.name(it.robot)}", xy, colour(it.robot), t_s, t_ns, 0.02)
+        self._line(self.plans, f"plan/{self.name(it.robot)}", xy, colour(it.robot), t_s, t_ns, 0.02, k=it.k)
 
     def _reference(self, r: Reference, t_s: float, t_ns: int) -> None:
         self._line(self.reference, "com_reference", r.com_m, fm.Color(r=0.0, g=0.0, b=0.0, a=1.0), t_s, t_ns,
-                   0.04, z=0.03)
+                   0.04, z=0.03, k=r.k)
         self.json["formation"].log({
             "k": int(r.k), "robot": int(r.robot), "scale": float(r.scale[0]),
             "scale_min_horizon": float(r.scale.min()), "com_x_m": float(r.com_m[0, 0]),

@@ -5,10 +5,11 @@
 publishes the selected messages byte for byte on their keys, either
 
 - at their recorded timing (``speed`` times faster), or
-- **stepwise in lockstep**: before each pose frame after the first, it waits until every robot
-  whose commands are not replayed (the agents under test) has sent its command for the
-  previous frame's step k — the simulator's own barrier — so that agents on any machine, at any
-  load, see exactly the inputs of the recorded run in the same order.
+- **stepwise in lockstep**: before the first message of a later step than the newest pose
+  frame's k (the next step's scans, say), it waits until every robot whose commands are not
+  replayed (the agents under test) has sent its command for step k — the simulator's own
+  barrier — so that agents on any machine, at any load, see exactly the inputs of the
+  recorded run in the same order.
 
 ``for_agents`` replays what the agents took in (pose frames, the mission path, scans, images,
 plate truth, everything a service other than an agent sent) and leaves out what the agents sent
@@ -178,8 +179,8 @@ def replay(bus: Bus, fleet: FleetConfig, messages: Sequence[RawMessage], *, lock
     Parameters
     ----------
     lockstep : bool
-        Stepwise: before each pose frame after the first, wait for the commands of the previous
-        step from every robot whose commands are not among ``messages`` (at most
+        Stepwise: before the first message of a step after the newest pose frame's, wait for the
+        commands of that frame's step from every robot whose commands are not among ``messages`` (at most
         ``step_timeout_s``, default the fleet's ``network.lockstep_timeout_s``). Else at the
         recorded timing divided by ``speed``.
     tokens : sequence of str
@@ -232,25 +233,28 @@ def replay(bus: Bus, fleet: FleetConfig, messages: Sequence[RawMessage], *, lock
                 bus.wait([agents], min(deadline, bus.now_s() + 0.2))
         t0_ns = messages[0].log_time_ns if messages else 0
         t0_wall = bus.now_s()
-        last_k: int | None = None
+        last_k: int | None = None  # the step of the newest pose frame sent
+        waited = False  # whether its commands have been waited for
         for m in messages:
             if stop.is_set():
                 break
             frame = m.env is not None and isinstance(m.env.msg, PoseFrame)
-            if lockstep and frame and live and last_k is not None:
+            later = m.env is not None and last_k is not None and m.env.msg.k > last_k
+            if lockstep and later and live and not waited:  # the first message of the next step
                 figures["steps_timed_out"] += int(not wait_commands(last_k))
+                waited = True
             elif not lockstep:
                 due = t0_wall + (m.log_time_ns - t0_ns) * 1e-9 / speed
                 while bus.now_s() < due and not stop.is_set():
                     bus.wait([cmds], due)
                     collect()
             if frame:
-                last_k = m.env.msg.k
+                last_k, waited = m.env.msg.k, False
                 figures["steps"] += 1
             bus.publish_raw(m.key, m.data)
             figures["published"] += 1
             collect()
-        if lockstep and live and last_k is not None:
+        if lockstep and live and last_k is not None and not waited:
             figures["steps_timed_out"] += int(not wait_commands(last_k))
         # What the agents still send for the last step (their plans, in real time) is collected too.
         end = bus.now_s() + (0.5 if not lockstep else 0.0)
