@@ -24,6 +24,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     n = what.add_parser("navigation", help="mapping, planning and timing per call")
     n.add_argument("--repeats", type=int, default=20)
     n.set_defaults(func=navigation)
+    r = what.add_parser("recording", help="the swarm's step time with and without `palanquin record`")
+    r.add_argument("--duration", type=float, default=20.0, help="seconds per run (real time)")
+    r.add_argument("--pairs", type=int, default=2, help="runs without and with recording, alternating")
+    r.set_defaults(func=recording)
 
 
 def solve(args: argparse.Namespace) -> int:
@@ -45,4 +49,13 @@ def navigation(args: argparse.Namespace) -> int:
     from benchmarks.bench_navigation import bench_navigation
 
     print(json.dumps(bench_navigation(args.repeats), indent=2, default=float))
+    return 0
+
+
+def recording(args: argparse.Namespace) -> int:
+    from benchmarks.bench_recording import bench_recording, markdown
+
+    result = bench_recording(args.duration, args.pairs)
+    print(json.dumps(result, indent=2))
+    print(markdown(result))
     return 0

@@ -52,5 +52,6 @@ def main(args: argparse.Namespace) -> int:
     stop = install_stop_handlers()
     with open_bus(fleet, args) as bus:
         summary = record(bus, fleet, args.out, stop, plate_size_m=size, plate_thickness_m=thickness)
-    print(json.dumps({k: summary[k] for k in ("messages", "rejected", "overflow", "derived")}))
+    print(json.dumps({k: summary[k] for k in ("messages", "rejected", "overflow", "derived", "wall_time_s",
+                                              "cpu_time_s", "slowest_add_ms")}))
     return 0

@@ -114,8 +114,10 @@ class Recording:
             "properties": {"key": {"type": "string"}, "alive": {"type": "boolean"}},
             "required": ["key", "alive"]})
         self._alive: frozenset[str] = frozenset()
+        self.slowest_add_s = 0.0  # the longest add() call (decode, derive, write; a chunk's compression)
         self._closed = False
         self.started_s = time.time()
+        self.started_cpu_s = time.process_time()  # CPU share while recording, not the imports'
         self.writer.write_metadata("palanquin.fleet", {
             "fleet": fleet.name, "robots": ",".join(fleet.ids), "n": str(fleet.n),
             "horizon": str(fleet.controller.horizon), "ts_s": repr(fleet.controller.ts_s),
@@ -138,6 +140,7 @@ class Recording:
 
     def add(self, key: str, data: bytes, recv_time_s: float) -> Envelope | None:
         """Write one message as it travelled (and what derives from it); returns it decoded."""
+        t_call = time.perf_counter()
         version, mtype = raw_header(data)
         got = self.decoder.decode(data)
         env = got if isinstance(got, Envelope) else None
@@ -148,6 +151,7 @@ class Recording:
         self.counts[key] += 1
         if env is not None and self.deriver is not None:
             self.deriver.on(env.msg, env.send_time_s)
+        self.slowest_add_s = max(self.slowest_add_s, time.perf_counter() - t_call)
         return env
 
     def alive(self, present: frozenset[str], t_s: float) -> None:
@@ -167,7 +171,9 @@ class Recording:
                 "rejected": dict(self.rejected), "overflow": self.overflow,
                 "derived": self.deriver.derived if self.deriver is not None else 0,
                 "derived_topics": self.deriver.topics() if self.deriver is not None else [],
-                "wall_time_s": time.time() - self.started_s}
+                "wall_time_s": time.time() - self.started_s,
+                "cpu_time_s": time.process_time() - self.started_cpu_s,
+                "slowest_add_ms": 1e3 * self.slowest_add_s}
 
     def close(self) -> None:
         if self._closed:

@@ -128,3 +128,13 @@ def test_the_recording_section_is_checked_on_load(tmp_path):
     with pytest.raises(ConfigError, match="recording.flush_interval_s"):
         load_fleet(f)
     assert load_fleet(builtin_dir("fleets") / "four_rectangle.yaml").recording.compression == "lz4"
+
+
+def test_the_layout_file_in_the_repository_is_the_one_the_code_builds():
+    from palanquin.recording.derive import PREFIX
+    from palanquin.recording.layout import LAYOUT_FILE, SCENE_TOPICS, layout_json
+
+    assert LAYOUT_FILE.read_text() == layout_json()  # regenerate: python -m palanquin.recording.layout
+    text = LAYOUT_FILE.read_text()
+    for topic in [*(f"{PREFIX}/{t}" for t in SCENE_TOPICS), f"{PREFIX}/log", f"{PREFIX}/camera/cam0"]:
+        assert f'"{topic}' in text
