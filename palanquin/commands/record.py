@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 from pathlib import Path
 
 from palanquin.commands._common import add_network_args, add_scheme_args
@@ -49,6 +50,8 @@ def main(args: argparse.Namespace) -> int:
     from palanquin.recording.recorder import record
 
     fleet, size, thickness = load_fleet_and_plate(args)
+    if fleet.recording.nice:
+        os.nice(fleet.recording.nice)  # the control loop comes first on a shared CPU
     stop = install_stop_handlers()
     with open_bus(fleet, args) as bus:
         summary = record(bus, fleet, args.out, stop, plate_size_m=size, plate_thickness_m=thickness)

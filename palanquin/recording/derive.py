@@ -12,7 +12,7 @@ topic                           schema                 from
 ``/tf``                         foxglove.FrameTransforms  PoseFrame: ``world`` -> robot id
 ``/palanquin/plans``            foxglove.SceneUpdate   Plan (SDMPC states) or Iterate (IDMPC)
 ``/palanquin/reference``        foxglove.SceneUpdate   Reference: the COM reference r_rc(k..k+H)
-``/palanquin/path``             foxglove.SceneUpdate   Path: the COM's path (mission or planned)
+``/palanquin/path``             foxglove.SceneUpdate   Path: the mission's goals, the planned path
 ``/palanquin/map``              foxglove.SceneUpdate   Map: the obstacle polygons
 ``/palanquin/plate``            foxglove.SceneUpdate   PlateTruth (simulator), the plate's box
 ``/palanquin/contacts``         JSON                   PlateTruth: normal/friction force, contact
@@ -226,8 +226,7 @@ class Deriver:
         elif isinstance(msg, Reference):
             self._reference(msg, t_s, t_ns)
         elif isinstance(msg, Path):
-            self._line(self.path, "path", msg.waypoints_m, fm.Color(r=1.0, g=0.55, b=0.0, a=1.0), t_s, t_ns,
-                       0.03, k=msg.k)
+            self._path(msg, t_s, t_ns)
         elif isinstance(msg, Map):
             self._map(msg, t_s, t_ns)
         elif isinstance(msg, PlateTruth):
@@ -259,7 +258,8 @@ class Deriver:
                 texts=[fm.TextPrimitive(pose=pose(x, y, ROBOT_HEIGHT_M + 0.15), billboard=True,
                                         font_size=14.0, scale_invariant=True,
                                         color=fm.Color(r=0.0, g=0.0, b=0.0, a=1.0),
-                                        text=f"{self.name(i)} q={float(f.quality[i]):.2f}")],
+                                        text=self.name(i) if f.quality[i] >= 1.0
+                                        else f"{self.name(i)} q={float(f.quality[i]):.2f}")],
             ))
             poses.append(pose(x, y, 0.0, yaw))
             transforms.append(fm.FrameTransform(
@@ -278,6 +278,24 @@ class Deriver:
         channel.log(fm.SceneUpdate(entities=[fm.SceneEntity(
             timestamp=stamp(t_s), frame_id=FRAME, id=entity, lines=[line], metadata=step_metadata(k))]),
             log_time=t_ns)
+        self.derived += 1
+
+    def _path(self, p: Path, t_s: float, t_ns: int) -> None:
+        # The mission (robot -1, the simulator's or the lab's goal waypoints) and the navigator's
+        # planned path are different entities: the mission is re-sent and must not hide the plan.
+        orange = fm.Color(r=1.0, g=0.55, b=0.0, a=1.0)
+        if p.robot >= 0:
+            self._line(self.path, "path/planned", p.waypoints_m, orange, t_s, t_ns, 0.03, k=p.k)
+            return
+        ball = fm.Vector3(x=0.15, y=0.15, z=0.15)
+        goals = [fm.SpherePrimitive(pose=pose(float(w[0]), float(w[1]), 0.05), size=ball, color=orange)
+                 for w in p.waypoints_m]
+        line = fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineStrip, pose=pose(0.0, 0.0), thickness=0.01,
+                                points=points(p.waypoints_m, 0.02),
+                                color=fm.Color(r=1.0, g=0.55, b=0.0, a=0.5))
+        self.path.log(fm.SceneUpdate(entities=[fm.SceneEntity(
+            timestamp=stamp(t_s), frame_id=FRAME, id="path/mission", spheres=goals, lines=[line],
+            metadata=step_metadata(p.k))]), log_time=t_ns)
         self.derived += 1
 
     def _iterate(self, it: Iterate, t_s: float, t_ns: int) -> None:

@@ -237,8 +237,9 @@ def record(bus: Bus, fleet: FleetConfig, out: Path, stop: threading.Event, *,
         log.info("recording fleet %s (palanquin/%s/**) to %s", fleet.name, fleet.name, out)
         next_flush = time.monotonic() + cfg.flush_interval_s
         try:
-            while not stop.is_set():
-                bus.wait([tap.sub, tap.alive], bus.now_s() + cfg.poll_s)
+            # In batches: waking on every sample would put the recorder on the CPU exactly while
+            # the agents' plans go round, i.e. on the control loop's critical path.
+            while not stop.wait(cfg.poll_s):
                 tap.drain()
                 if time.monotonic() >= next_flush:
                     rec.flush()
