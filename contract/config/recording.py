@@ -8,7 +8,7 @@ Example (every key optional; the values shown are the defaults)::
       flush_interval_s: 2.0   # close the open chunk this often: a SIGKILL loses at most this much
       queue_depth: 65536      # the recorder's subscription queue [messages]
       poll_s: 0.1             # the recorder drains its queue this often [s]
-      nice: 10                # the recorder process's niceness (0 = as the agents)
+      nice: 10                # niceness of `palanquin record` / `view` (0 = as the agents)
       view_port: 8765         # default port of `palanquin view` (Foxglove's own default)
       view_republish_s: 1.0   # `palanquin view` sends the newest map, path, reference again this often
 """

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 from palanquin.commands.record import add_fleet_args
@@ -43,6 +44,8 @@ def main(args: argparse.Namespace) -> int:
         raise ConfigError("command line", "--speed", f"must be > 0, got {args.speed}")
     if args.file is not None and not args.file.is_file():
         raise ConfigError(str(args.file), "", "no such file")
+    if fleet.recording.nice and args.file is None:
+        os.nice(fleet.recording.nice)  # like the recorder: the control loop comes first
     stop = install_stop_handlers()
     view = View(fleet, host=args.host, port=port, plate_size_m=size, plate_thickness_m=thickness)
     print(f"serving ws://{args.host}:{view.port}", flush=True)

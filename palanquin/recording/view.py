@@ -85,8 +85,7 @@ def view_live(bus: Bus, view: View, stop: threading.Event) -> int:
     token = bus.declare_token(keys.alive(fleet.name, "tool", VIEW_ID))
     seen = 0
     try:
-        while not stop.is_set():
-            bus.wait([sub], bus.now_s() + fleet.recording.poll_s)
+        while not stop.wait(fleet.recording.poll_s):  # in batches, as the recorder
             for _key, data, _t in sub.take_raw():
                 got = bus.decoder.decode(data)
                 if isinstance(got, Envelope):

@@ -311,3 +311,24 @@ def test_replay_into_fresh_agents_reproduces_the_recorded_plans(recorded, tmp_pa
                 if keys.parse(k).kind in ("pose", "plate", "laser", "scan")
                 or (keys.parse(k).kind == "path" and decoder.decode(d).msg.robot == -1)]
     assert figures["published"] == len(from_sim)
+
+
+def test_palanquin_run_records_the_same_messages_as_the_swarm(recorded, tmp_path):
+    """`palanquin run --record` (in process, the in-memory hub) writes the same keys and counts,
+    and the same plans and commands to 1e-9, as the lockstep swarm's recorder process."""
+    from palanquin.recording.replay import Comparison, read_raw
+    from palanquin.runner import run
+
+    fleet = recorded["fleet"]
+    run(load_scenario(SCENARIO), duration_s=DURATION_S, record=tmp_path / "run.mcap")
+    swarm, _ = read_raw(recorded["out"] / "run.mcap", fleet)
+    local, tokens = read_raw(tmp_path / "run.mcap", fleet)
+    assert Counter(m.key for m in local) == Counter(m.key for m in swarm)
+    assert all(m.env is not None for m in local)
+    assert keys.alive(fleet.name, "sim", "sim") in tokens
+    comparison = Comparison.of(swarm)
+    for m in local:
+        comparison.add(m.key, m.env.msg)
+    report = comparison.report()
+    assert report["compared"] == 2 * fleet.n * STEPS and report["missing"] == 0 and report["extra"] == 0
+    assert report["max_abs_diff"] <= 1e-9
