@@ -332,3 +332,35 @@ def test_palanquin_run_records_the_same_messages_as_the_swarm(recorded, tmp_path
     report = comparison.report()
     assert report["compared"] == 2 * fleet.n * STEPS and report["missing"] == 0 and report["extra"] == 0
     assert report["max_abs_diff"] <= 1e-9
+
+
+def test_the_view_plays_a_recording(recorded, tmp_path):
+    """`palanquin view RUN.mcap --loop`: the recording's frames, derived anew, over the WebSocket."""
+    err = (tmp_path / "view.stderr").open("wb")
+    view = subprocess.Popen([*PALANQUIN, "view", str(recorded["out"] / "run.mcap"), "--scenario", SCENARIO,
+                             "--port", "0", "--speed", "20", "--loop"], stdout=subprocess.PIPE, stderr=err)
+    try:
+        line = view.stdout.readline().decode()
+        assert line.startswith("serving ws://"), (tmp_path / "view.stderr").read_text()
+        got = receive_sync(line.split()[1], ["/palanquin/poses", "/palanquin/plate"], 5, 60.0)
+    finally:
+        view.send_signal(signal.SIGINT)
+        assert view.wait(15.0) == 0
+        err.close()
+    _summary, messages, _ = read_all(recorded["out"] / "run.mcap")
+    recorded_poses = {m.log_time: bytes(m.data) for _s, c, m in messages if c.topic == "/palanquin/poses"}
+    assert len(got["messages"]["/palanquin/poses"]) == 5 and len(got["messages"]["/palanquin/plate"]) == 5
+    for log_time, payload in got["messages"]["/palanquin/poses"]:
+        assert payload == recorded_poses[log_time]  # derived anew, byte for byte what the recorder wrote
+
+
+@pytest.mark.parametrize(("argv", "says"), [
+    (["replay", "no-such.mcap", "--scenario", SCENARIO], "no-such.mcap: no such file"),
+    (["view", "--scenario", SCENARIO, "--port", "70000"], "--port: must be in 0..65535"),
+    (["replay", __file__, "--scenario", SCENARIO], "not a readable MCAP recording"),
+])
+def test_bad_command_lines_name_what_is_wrong(argv, says, capsys):
+    from palanquin.cli import main
+
+    assert main(argv) == 2
+    assert says in capsys.readouterr().err
