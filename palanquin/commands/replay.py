@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from palanquin.commands.record import add_fleet_args
@@ -30,6 +31,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="leave out what agents sent (plans, iterates, commands, telemetry, the navigator's "
                    "reference, path and map): fresh agents connected to us send their own")
     p.add_argument("--report", type=Path, help="write the figures and the plan comparison (JSON) here")
+    p.add_argument("--wait-for", action="append", default=[], metavar="ROLE/ID",
+                   help="wait for this liveliness token before the first message (repeatable), e.g. "
+                   "tool/recorder; in --lockstep the agents under test are waited for anyway")
     p.add_argument("--start-timeout", type=float, default=60.0,
                    help="lockstep: wait this long for the agents [s]")
     p.set_defaults(func=main)
@@ -54,11 +58,23 @@ def main(args: argparse.Namespace) -> int:
     chosen = select(messages, only=args.only, exclude=args.exclude, for_agents=args.for_agents)
     services = [t for t in sorted(tokens)
                 if (info := keys.parse(t)) is not None and info.role not in ("agent", "tool")]
+    wait_for = []
+    for j, item in enumerate(args.wait_for):
+        role, _, sid = item.partition("/")
+        try:
+            wait_for.append(keys.alive(fleet.name, role, sid))
+        except ValueError as exc:
+            raise ConfigError("command line", f"--wait-for[{j}]", f"must be ROLE/ID ({exc})") from None
     compare = Comparison.of(messages) if args.report is not None or args.for_agents else None
     stop = install_stop_handlers()
     with open_bus(fleet, args) as bus:
-        figures = replay(bus, fleet, chosen, lockstep=args.lockstep, speed=args.speed, tokens=services,
-                         compare=compare, stop=stop, start_timeout_s=args.start_timeout)
+        try:
+            figures = replay(bus, fleet, chosen, lockstep=args.lockstep, speed=args.speed, tokens=services,
+                             compare=compare, stop=stop, start_timeout_s=args.start_timeout,
+                             wait_for=wait_for)
+        except TimeoutError as exc:
+            print(f"palanquin replay: {exc}", file=sys.stderr)
+            return 1
     figures["file"] = str(args.file)
     figures["recorded"] = len(messages)
     if args.report is not None:

@@ -173,7 +173,7 @@ def _robot_index(fleet: FleetConfig, key: str) -> int | None:
 def replay(bus: Bus, fleet: FleetConfig, messages: Sequence[RawMessage], *, lockstep: bool,
            speed: float = 1.0, tokens: Sequence[str] = (), compare: Comparison | None = None,
            stop: threading.Event | None = None, start_timeout_s: float = 60.0,
-           step_timeout_s: float | None = None) -> dict:
+           step_timeout_s: float | None = None, wait_for: Sequence[str] = ()) -> dict:
     """Publish ``messages`` on ``bus``; returns figures (and the comparison's report).
 
     Parameters
@@ -187,6 +187,14 @@ def replay(bus: Bus, fleet: FleetConfig, messages: Sequence[RawMessage], *, lock
         Liveliness tokens to declare while replaying (the recorded simulator's, say).
     compare : Comparison, optional
         Collects the plans, iterates and commands sent anew, for its report.
+    wait_for : sequence of str
+        Liveliness token keys that must be present before the first message (in lockstep the
+        tokens of the agents under test are waited for anyway).
+
+    Raises
+    ------
+    TimeoutError
+        What was waited for at the start did not appear within ``start_timeout_s``.
     """
     stop = stop or threading.Event()
     step_timeout_s = fleet.network.lockstep_timeout_s if step_timeout_s is None else step_timeout_s
@@ -196,7 +204,7 @@ def replay(bus: Bus, fleet: FleetConfig, messages: Sequence[RawMessage], *, lock
     cmds = bus.subscribe(keys.cmd(fleet.name, "*"), depth=1 << 14)
     outputs = [bus.subscribe(keys.plan(fleet.name, "*"), depth=1 << 14),
                bus.subscribe(keys.iterate(fleet.name, "*"), depth=1 << 16)]
-    agents = bus.watch_alive(keys.alive(fleet.name, "agent", "*"))
+    alive = bus.watch_alive(keys.alive_all(fleet.name))
     held = [bus.declare_token(t) for t in tokens]
     got_cmd: dict[int, set[int]] = {}
     figures = {"published": 0, "steps": 0, "steps_timed_out": 0, "wall_time_s": 0.0}
@@ -223,14 +231,15 @@ def replay(bus: Bus, fleet: FleetConfig, messages: Sequence[RawMessage], *, lock
 
     t_start = time.monotonic()
     try:
-        if lockstep and live:  # the start barrier: every agent under test is up
-            wanted = {keys.alive(fleet.name, "agent", fleet.ids[i]) for i in live}
-            deadline = bus.now_s() + start_timeout_s
-            while not wanted <= set(agents.alive()):
-                if stop.is_set() or bus.now_s() >= deadline:
-                    raise TimeoutError(f"agents not present after {start_timeout_s:.0f} s: "
-                                       f"{sorted(wanted - set(agents.alive()))}")
-                bus.wait([agents], min(deadline, bus.now_s() + 0.2))
+        # The start barrier: every agent under test (lockstep) and whatever else was asked for.
+        wanted = set(wait_for) | ({keys.alive(fleet.name, "agent", fleet.ids[i]) for i in live}
+                                  if lockstep else set())
+        deadline = bus.now_s() + start_timeout_s
+        while not wanted <= set(alive.alive()):
+            if stop.is_set() or bus.now_s() >= deadline:
+                raise TimeoutError(f"not present after {start_timeout_s:.0f} s: "
+                                   f"{', '.join(sorted(wanted - set(alive.alive())))}")
+            bus.wait([alive], min(deadline, bus.now_s() + 0.2))
         t0_ns = messages[0].log_time_ns if messages else 0
         t0_wall = bus.now_s()
         last_k: int | None = None  # the step of the newest pose frame sent
@@ -267,7 +276,7 @@ def replay(bus: Bus, fleet: FleetConfig, messages: Sequence[RawMessage], *, lock
         cmds.close()
         for sub in outputs:
             sub.close()
-        agents.close()
+        alive.close()
     figures["wall_time_s"] = time.monotonic() - t_start
     if compare is not None:
         figures["comparison"] = compare.report()

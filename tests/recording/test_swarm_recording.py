@@ -364,3 +364,31 @@ def test_bad_command_lines_name_what_is_wrong(argv, says, capsys):
 
     assert main(argv) == 2
     assert says in capsys.readouterr().err
+
+
+def test_replay_at_recorded_timing_republishes_every_message_byte_for_byte(recorded, tmp_path):
+    fleet = recorded["fleet"]
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    replayer = subprocess.Popen(
+        [*PALANQUIN, "replay", str(recorded["out"] / "run.mcap"), "--scenario", SCENARIO, "--speed", "4",
+         "--wait-for", "tool/counter", "--listen", endpoint, "--report", str(tmp_path / "r.json")],
+        stdout=subprocess.DEVNULL, stderr=(tmp_path / "replay.stderr").open("wb"))
+    heard: dict[str, list[bytes]] = defaultdict(list)
+    try:
+        with ZenohBus.open(fleet.network, Decoder.for_fleet(fleet), listen=["tcp/127.0.0.1:0"],
+                           connect=[endpoint]) as bus:
+            sub = bus.subscribe(keys.everything(fleet.name), depth=1 << 16)
+            sims = bus.watch_alive(keys.alive(fleet.name, "sim", "*"))
+            bus.declare_token(keys.alive(fleet.name, "tool", "counter"))
+            assert replayer.wait(120.0) == 0, (tmp_path / "replay.stderr").read_text()[-2000:]
+            wait_until(lambda: not sims.alive(), 10.0, "the replayed sim's token to go")
+            for key, data, _t in sub.take_raw():
+                heard[key].append(data)
+            assert sims.alive() == frozenset()
+    finally:
+        if replayer.poll() is None:
+            replayer.kill()
+            replayer.wait()
+    assert {k: sorted(v) for k, v in heard.items()} == {k: sorted(v) for k, v in recorded["heard"].items()}
+    for key, sent in recorded["heard"].items():
+        assert heard[key] == sent, key  # in the recorded order, key by key
