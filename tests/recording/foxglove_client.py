@@ -31,7 +31,9 @@ async def receive(url: str, topics: list[str], want: int, timeout_s: float,
     deadline = loop.time() + timeout_s
     out: dict = {"server": None, "channels": {}, "messages": {t: [] for t in topics}}
     sub_topic: dict[int, str] = {}
-    async with websockets.connect(url, subprotocols=[SUBPROTOCOL], open_timeout=timeout_s) as ws:
+    # close_timeout: the server does not always answer the close handshake; do not wait 10 s for it
+    async with websockets.connect(url, subprotocols=[SUBPROTOCOL], open_timeout=timeout_s,
+                                  close_timeout=0.5) as ws:
         while loop.time() < deadline:
             if all(len(v) >= want for v in out["messages"].values()) or (stop is not None and stop.is_set()):
                 break

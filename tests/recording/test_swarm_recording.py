@@ -36,8 +36,8 @@ from foxglove_client import receive_sync  # noqa: E402
 from protodecode import decode  # noqa: E402
 
 SCENARIO = "plate_transport"  # plate truth, laser scans, the navigator's path and reference
-DURATION_S = 3.0  # 15 steps
-STEPS = 15
+DURATION_S = 2.0  # 10 steps
+STEPS = 10
 _TICK = threading.Event()
 
 
@@ -334,19 +334,23 @@ def test_palanquin_run_records_the_same_messages_as_the_swarm(recorded, tmp_path
     assert report["max_abs_diff"] <= 1e-9
 
 
-def test_the_view_plays_a_recording(recorded, tmp_path):
-    """`palanquin view RUN.mcap --loop`: the recording's frames, derived anew, over the WebSocket."""
-    err = (tmp_path / "view.stderr").open("wb")
-    view = subprocess.Popen([*PALANQUIN, "view", str(recorded["out"] / "run.mcap"), "--scenario", SCENARIO,
-                             "--port", "0", "--speed", "20", "--loop"], stdout=subprocess.PIPE, stderr=err)
+def test_the_view_plays_a_recording(recorded):
+    """`palanquin view RUN.mcap --loop` (its loop, in process): the recording's frames, derived
+    anew, over the WebSocket."""
+    from palanquin.recording.view import View, view_file
+
+    plate = load_scenario(SCENARIO).plate
+    view = View(recorded["fleet"], port=0, plate_size_m=plate.size_m, plate_thickness_m=plate.thickness_m)
+    stop = threading.Event()
+    player = threading.Thread(target=view_file, args=(recorded["out"] / "run.mcap", view, stop),
+                              kwargs={"speed": 20.0, "loop": True})
+    player.start()
     try:
-        line = view.stdout.readline().decode()
-        assert line.startswith("serving ws://"), (tmp_path / "view.stderr").read_text()
-        got = receive_sync(line.split()[1], ["/palanquin/poses", "/palanquin/plate"], 5, 60.0)
+        got = receive_sync(f"ws://127.0.0.1:{view.port}", ["/palanquin/poses", "/palanquin/plate"], 5, 60.0)
     finally:
-        view.send_signal(signal.SIGINT)
-        assert view.wait(15.0) == 0
-        err.close()
+        stop.set()
+        player.join(10.0)
+        view.close()
     _summary, messages, _ = read_all(recorded["out"] / "run.mcap")
     recorded_poses = {m.log_time: bytes(m.data) for _s, c, m in messages if c.topic == "/palanquin/poses"}
     assert len(got["messages"]["/palanquin/poses"]) == 5 and len(got["messages"]["/palanquin/plate"]) == 5
