@@ -86,5 +86,7 @@ def main(args: argparse.Namespace) -> int:
     print(line)
     out = Path(s["swarm"]["out"])
     pictures = ", ".join(s.get("pictures", [])) or "no pictures"
-    print(f"evidence in {out}/: summary.json, trace.csv, {pictures}; process logs in {out / 'logs'}/")
+    recording = f", {s['swarm']['recording']}" if s["swarm"].get("recording") else ""
+    print(f"evidence in {out}/: summary.json, trace.csv, {pictures}{recording}; "
+          f"process logs in {out / 'logs'}/")
     return 0

@@ -123,11 +123,13 @@ class Recording:
             "horizon": str(fleet.controller.horizon), "ts_s": repr(fleet.controller.ts_s),
             "scheme": fleet.controller.scheme, "wire_version": str(wire.VERSION), "source": fleet.source})
 
-    def _channel(self, key: str, version: int, mtype: int) -> foxglove.Channel:
+    def _channel(self, key: str, version: int, mtype: int, env: Envelope | None) -> foxglove.Channel:
         ident = (key, version, mtype)
         ch = self.raw_channels.get(ident)
         if ch is None:
-            name = type_name(mtype)
+            # The message class's name where the bytes decode, else the wire type's (PLATE_TRUTH ->
+            # PlateTruth): either way from contract.wire, no list of types kept here.
+            name = type(env.msg).__name__ if env is not None else type_name(mtype)
             enc = RAW_ENCODING.format(version=version)
             ch = foxglove.Channel(
                 key, message_encoding=enc, context=self.context,
@@ -147,7 +149,7 @@ class Recording:
         if env is None:
             self.rejected[got.reason.name] += 1
         t_s = env.send_time_s if env is not None else recv_time_s
-        self._channel(key, version, mtype).log(data, log_time=to_ns(t_s))
+        self._channel(key, version, mtype, env).log(data, log_time=to_ns(t_s))
         self.counts[key] += 1
         if env is not None and self.deriver is not None:
             self.deriver.on(env.msg, env.send_time_s)
