@@ -57,13 +57,13 @@ class View:
         self.server = foxglove.start_server(name=f"palanquin {fleet.name}", host=host, port=port,
                                             context=self.context)
         self.port = self.server.port
-        self._latest: dict[type, tuple[Message, float]] = {}
+        self._latest: dict[tuple[type, int], tuple[Message, float]] = {}  # (type, robot) -> newest
         self._next_republish = time.monotonic() + fleet.recording.view_republish_s
 
     def on(self, msg: Message, send_time_s: float) -> None:
         self.deriver.on(msg, send_time_s)
-        if isinstance(msg, REPUBLISHED):
-            self._latest[type(msg)] = (msg, send_time_s)
+        if isinstance(msg, REPUBLISHED):  # per sender: the mission's path and the navigator's
+            self._latest[(type(msg), msg.robot)] = (msg, send_time_s)
 
     def tick(self) -> None:
         """Send the newest map, path and reference again if it is time (no latching in the protocol)."""
