@@ -4,8 +4,11 @@ recording section of the fleet file."""
 
 from __future__ import annotations
 
+import base64
 import math
 import sys
+import threading
+import time
 from pathlib import Path
 
 import cv2
@@ -20,8 +23,10 @@ from contract.config.scenario import load_scenario
 from contract.messages import CameraImage, ImageEncoding, Iterate, Map, PoseFrame, Telemetry
 from contract.wire import encode
 from palanquin.recording.recorder import Recording
+from palanquin.recording.view import View
 
 sys.path.insert(0, str(Path(__file__).parent))
+from foxglove_client import receive_sync  # noqa: E402
 from protodecode import decode  # noqa: E402
 
 
@@ -138,3 +143,26 @@ def test_the_layout_file_in_the_repository_is_the_one_the_code_builds():
     text = LAYOUT_FILE.read_text()
     for topic in [*(f"{PREFIX}/{t}" for t in SCENE_TOPICS), f"{PREFIX}/log", f"{PREFIX}/camera/cam0"]:
         assert f'"{topic}' in text
+
+
+def test_a_viewer_that_subscribes_late_still_gets_the_map():
+    """Nothing is latched on the Foxglove WebSocket: the view re-sends the newest map."""
+    fleet = load_scenario("formation_acquisition").fleet
+    view = View(fleet, port=0)
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    view.on(Map(robot=0, k=0, polygons=(square,)), 100.0)  # before anyone is connected
+    got: dict = {}
+    client = threading.Thread(target=lambda: got.update(receive_sync(
+        f"ws://127.0.0.1:{view.port}", ["/palanquin/map"], 1, 30.0)))
+    client.start()
+    deadline = time.monotonic() + 30.0
+    try:
+        while client.is_alive() and time.monotonic() < deadline:
+            view.tick()  # what the view's loop does between messages
+            client.join(0.05)
+    finally:
+        view.close()
+    ((_t, payload),) = got["messages"]["/palanquin/map"]
+    schema = base64.b64decode(got["channels"]["/palanquin/map"]["schema"])
+    update = decode("foxglove.SceneUpdate", schema, payload)
+    np.testing.assert_array_equal([[p.x, p.y] for p in update.entities[0].lines[0].points], square)
