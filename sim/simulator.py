@@ -15,7 +15,7 @@ held as above). Per physics step:
                                 when a contact point moved more than ``contact_update_m``
     slip  s_i = v_i - V - omega perp(r_i),   r_i = p_i - P,  perp(r) = [-r_y, r_x]
     friction F_i = F_F(s_i, lambda_i)                                                  (2)
-    robots   M v_i' + D v_i = u_i - F_i                                  (1) with reaction
+    robots   M v_i' + D v_i = u_i + f_i - F_i             (1) with reaction; f_i: physics.external_force_n
     plate    m_p V' = sum F_i,   I_p omega' = sum r_i x F_i                (3) in the plane
 
 The velocities [v_1..v_N, V, omega] advance linearly implicitly (friction and damping
@@ -220,6 +220,11 @@ class Simulator:
         self.initial_collisions = self.collisions.check(positions, 0.0)
         self._init_sensors(sensors or SensorsConfig(), rc.diameter_m)
         self.physics = physics or PhysicsConfig()
+        # physics.external_force_n: a constant force per robot added to its propulsion (1) [N],
+        # the named hook for disturbance tests; zero unless a scenario sets it.
+        self.external_force_n = np.zeros((fleet.n, 2))
+        for rid, f in self.physics.external_force_n.items():
+            self.external_force_n[fleet.ids.index(rid)] = f
         self.plate_config = plate
         self.plate: FlexiblePlate | None = None
         if plate is not None:
@@ -357,11 +362,12 @@ class Simulator:
         events: list[PlateEvent | CollisionEvent] = []
         if modes == {CommandMode.FORCE}:
             u = np.array([c.force for c in commands])
+            f = u + self.external_force_n
             v0 = self.velocities
             for j, (a_j, b_j) in enumerate(self._a_frac, start=1):  # side computation, state untouched
-                x_j = self.x @ a_j.T + u @ b_j.T
+                x_j = self.x @ a_j.T + f @ b_j.T
                 events += self.collisions.check(x_j[:, 0:2], self.t_s + j * self.ts_s / self.n_sub)
-            self.x = self.x @ self._a_ts.T + u @ self._b_ts.T
+            self.x = self.x @ self._a_ts.T + f @ self._b_ts.T
             record = StepRecord(u[None], np.stack([v0, self.velocities]))
             events += self.collisions.check(self.x[:, 0:2], self.t_s + self.ts_s)
         else:
@@ -371,7 +377,7 @@ class Simulator:
             vels[0] = self.velocities
             for s in range(self.n_sub):
                 forces[s] = self.pi.force(v_des, self.x[:, 2:4])
-                self.x = self.x @ self._a_sub.T + forces[s] @ self._b_sub.T
+                self.x = self.x @ self._a_sub.T + (forces[s] + self.external_force_n) @ self._b_sub.T
                 vels[s + 1] = self.velocities
                 events += self.collisions.check(self.x[:, 0:2], self.t_s + (s + 1) * self.ts_s / self.n_sub)
             record = StepRecord(forces, vels)
@@ -392,8 +398,9 @@ class Simulator:
         if force_mode:
             u = np.array([c.force for c in commands])
             v0 = self.velocities
+            f = u + self.external_force_n
             for j in range(steps):
-                self._physics_step(u, t0 + (j + 1) * self.dt_s, j, trace)
+                self._physics_step(f, t0 + (j + 1) * self.dt_s, j, trace)
             record = StepRecord(u[None], np.stack([v0, self.velocities]), trace)
         else:
             v_des = np.array([c.velocity for c in commands])
@@ -403,8 +410,9 @@ class Simulator:
             j = 0
             for s in range(self.n_sub):
                 forces[s] = self.pi.force(v_des, self.x[:, 2:4])
+                f = forces[s] + self.external_force_n
                 for _ in range(self.n_phys_sub):
-                    self._physics_step(forces[s], t0 + (j + 1) * self.dt_s, j, trace)
+                    self._physics_step(f, t0 + (j + 1) * self.dt_s, j, trace)
                     j += 1
                 vels[s + 1] = self.velocities
             record = StepRecord(forces, vels, trace)

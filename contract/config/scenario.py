@@ -87,7 +87,7 @@ def load_scenario(name_or_path: str) -> ScenarioConfig:
     plate = parse_plate(s.section("plate")) if s.has("plate") else None
     world = parse_world(s.section("world", {}))
     sensors = parse_sensors(s.section("sensors", {}), fleet.ids)
-    physics = parse_physics(s.section("physics", {}))
+    physics = parse_physics(s.section("physics", {}), fleet.ids)
     s.done()
     _check_no_overlap(s, start, fleet)
     _check_clear_of_obstacles(s, start, fleet, world)

@@ -25,6 +25,7 @@ the robots alone. Example::
     physics:
       dt_s: 0.002                  # physics step of the plate path [s]
       contact_update_m: 1.0e-4    # re-solve the contact problem when a contact moved this far
+      external_force_n: {r1: [2.0, 0.0]}   # a constant push on r1 [N], world frame (tests)
 """
 
 from __future__ import annotations
@@ -103,6 +104,10 @@ class PhysicsConfig:
     dt_s: float = 0.002  # fine enough for friction with gamma2 = 100 s/m (integrated implicitly)
     contact_update_m: float = 1.0e-4  # a contact moving 0.1 mm changes forces by < 0.1 %
     gravity_m_s2: float = 9.81
+    # A constant force on listed robots [N], world frame, added to their propulsion in eq. (1):
+    # the named test hook for disturbance rejection (an unmodelled push, a slope, a towed load).
+    # Keys are robot ids; empty (the default): none.
+    external_force_n: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 def parse_plate(s: Section) -> PlateConfig:
@@ -187,12 +192,20 @@ def parse_sensors(s: Section, robot_ids: tuple[str, ...]) -> SensorsConfig:
     return SensorsConfig(scanner, infrared, seed)
 
 
-def parse_physics(s: Section) -> PhysicsConfig:
+def parse_physics(s: Section, robot_ids: tuple[str, ...] = ()) -> PhysicsConfig:
     d = PhysicsConfig()
+    ext = s.section("external_force_n", {})
+    forces = {}
+    for rid in list(ext.data):
+        if str(rid) not in robot_ids:
+            raise ext.error(str(rid), f"no robot {rid!r} in the fleet ({', '.join(robot_ids)})")
+        forces[str(rid)] = ext.vector(rid, length=2)
+    ext.done()
     cfg = PhysicsConfig(
         dt_s=s.number("dt_s", d.dt_s, gt=0.0, le=0.05),
         contact_update_m=s.number("contact_update_m", d.contact_update_m, ge=0.0),
         gravity_m_s2=s.number("gravity_m_s2", d.gravity_m_s2, gt=0.0),
+        external_force_n=forces,
     )
     s.done()
     return cfg
