@@ -90,6 +90,36 @@ class SolverConfig:
 
 
 @dataclass(frozen=True)
+class OffsetFreeConfig:
+    """Offset-free MPC: each agent estimates its robot's unmodelled disturbance and includes it
+    in the prediction (Pannocchia and Rawlings 2003; Maeder, Borrelli and Morari 2009).
+
+    SDMPC: a constant force d in model (4), x(k+1) = A x(k) + B (u(k) + d), estimated from the
+    pose frames' positions and velocities and the applied forces; the target input u_s = -d
+    replaces 0 in the effort term of (7). IDMPC: a constant velocity offset in the single
+    integrator of (12), x(k+1) = x(k) + T_s (ū(k) + δ), estimated from the positions and the
+    commanded velocities. Off (the default): the paper's (7)-(8) and (24) exactly.
+    Both estimates are clipped to the bounds below; |u| <= u_max, |v| <= v_max stay hard.
+    """
+
+    sdmpc: bool = False  # off until the measurements favour it (docs/results.md, "Offset-free MPC")
+    idmpc: bool = False  # off: the velocity-offset estimate did not help (docs/results.md)
+    # How fast the unmodelled force may change: the std of its random walk per T_s [N]. 1 N
+    # per step lets the estimate follow the plate's sliding friction (4-9 N, reversing as the
+    # formation shrinks and grows) within about a second.
+    force_walk_n: float = 1.0
+    position_noise_m: float = 0.002  # std of a pose frame's position (camera: ~1-2 mm) [m]
+    velocity_noise_m_s: float = 0.01  # std of a pose frame's velocity (differentiated) [m/s]
+    # |d|_inf bound [N]: below u_max (10 N), so the cancelled disturbance always leaves the QP
+    # force to stop the robot within the horizon, whatever the estimate.
+    force_max_n: float = 8.0
+    # IDMPC: the velocity offset's random walk per T_s [m/s] and its bound [m/s] (the offset is
+    # the velocity loop's lag, at most a fraction of v_max = 0.5 m/s).
+    velocity_walk_m_s: float = 0.02
+    velocity_max_m_s: float = 0.2
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
     ts_s: float = 0.2  # the paper's hardware sampling time (Section 4.3)
     horizon: int = 20  # H: 4 s look-ahead at 0.2 s, enough to stop from v_max
@@ -98,6 +128,7 @@ class ControllerConfig:
     idmpc: IdmpcConfig = field(default_factory=IdmpcConfig)
     pi: VelocityPiConfig = field(default_factory=VelocityPiConfig)
     solver: SolverConfig = field(default_factory=SolverConfig)
+    offset_free: OffsetFreeConfig = field(default_factory=OffsetFreeConfig)
 
 
 @dataclass(frozen=True)
@@ -168,6 +199,16 @@ class FleetConfig:
         return replace(self, controller=ctrl)
 
 
+    def with_offset_free(self, on: bool) -> FleetConfig:
+        """A copy with ``controller.offset_free`` switched on or off for this fleet's scheme
+        (command line; the central MPC has no such option)."""
+        ctrl = self.controller
+        if ctrl.scheme == "central":
+            raise ConfigError("command line", "--offset-free", "the central MPC has no disturbance estimate")
+        of = replace(ctrl.offset_free, **{ctrl.scheme: on})
+        return replace(self, controller=replace(ctrl, offset_free=of))
+
+
 def parse_fleet(section: Section) -> FleetConfig:
     """Build a :class:`FleetConfig` from the fleet file's top-level section."""
     name = section.string("fleet")
@@ -176,6 +217,13 @@ def parse_fleet(section: Section) -> FleetConfig:
     robot = _parse_robot_model(section.section("robot", {}))
     robots = _parse_robots(section)
     controller = _parse_controller(section.section("controller", {}), robots)
+    of = controller.offset_free
+    if of.force_max_n >= robot.u_max_n:
+        raise ConfigError(section.file, "controller.offset_free.force_max_n",
+                          f"must be < robot.u_max_n ({robot.u_max_n:g} N), got {of.force_max_n:g}")
+    if of.velocity_max_m_s >= robot.v_max_m_s:
+        raise ConfigError(section.file, "controller.offset_free.velocity_max_m_s",
+                          f"must be < robot.v_max_m_s ({robot.v_max_m_s:g} m/s), got {of.velocity_max_m_s:g}")
     network = parse_network(section.section("network", {}))
     camera = parse_camera(section.section("camera", {}))
     driver = parse_driver(section.section("driver", {}))
@@ -311,5 +359,22 @@ def _parse_controller(s: Section, robots: tuple[RobotSpec, ...]) -> ControllerCo
         max_iter=so.integer("max_iter", sod.max_iter, ge=1),
     )
     so.done()
+    offset_free = _parse_offset_free(s.section("offset_free", {}))
     s.done()
-    return ControllerConfig(ts, horizon, scheme, sdmpc, idmpc, pi, solver)
+    return ControllerConfig(ts, horizon, scheme, sdmpc, idmpc, pi, solver, offset_free)
+
+
+def _parse_offset_free(s: Section) -> OffsetFreeConfig:
+    d = OffsetFreeConfig()
+    cfg = OffsetFreeConfig(
+        sdmpc=s.boolean("sdmpc", d.sdmpc),
+        idmpc=s.boolean("idmpc", d.idmpc),
+        force_walk_n=s.number("force_walk_n", d.force_walk_n, gt=0.0, le=100.0),
+        position_noise_m=s.number("position_noise_m", d.position_noise_m, gt=0.0, le=1.0),
+        velocity_noise_m_s=s.number("velocity_noise_m_s", d.velocity_noise_m_s, gt=0.0, le=10.0),
+        force_max_n=s.number("force_max_n", d.force_max_n, ge=0.0),
+        velocity_walk_m_s=s.number("velocity_walk_m_s", d.velocity_walk_m_s, gt=0.0, le=10.0),
+        velocity_max_m_s=s.number("velocity_max_m_s", d.velocity_max_m_s, ge=0.0),
+    )
+    s.done()
+    return cfg

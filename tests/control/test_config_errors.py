@@ -47,6 +47,14 @@ FLEET_CASES = [
     (lambda f: f["controller"].update(scheme="fast"), "controller.scheme", "must be one of"),
     (lambda f: f["controller"]["pi"].update(rate_hz=7.0), "controller.pi.rate_hz", "whole number"),
     (lambda f: f["controller"]["sdmpc"].update(order=["r1", "r2"]), "controller.sdmpc.order", "every robot"),
+    (lambda f: f["controller"]["offset_free"].update(sdmpc="yes"), "controller.offset_free.sdmpc",
+     "true or false"),
+    (lambda f: f["controller"]["offset_free"].update(force_max_n=10.0), "controller.offset_free.force_max_n",
+     "must be < robot.u_max_n"),
+    (lambda f: f["controller"]["offset_free"].update(velocity_max_m_s=0.6),
+     "controller.offset_free.velocity_max_m_s", "must be < robot.v_max_m_s"),
+    (lambda f: f["controller"]["offset_free"].update(force_walk_n=0.0), "controller.offset_free.force_walk_n",
+     "must be > 0"),
 ]
 
 
@@ -68,6 +76,10 @@ SCENARIO_CASES = [
     (lambda s: s["start"].update(r2=[0.6, 1.1]), "start.r2", "overlaps robot r1"),
     (lambda s: s["reference"].update(com=[1.0]), "reference.com", "must have 2 numbers"),
     (lambda s: s.update(duration_s=float("nan")), "duration_s", "finite"),
+    (lambda s: s.update(physics={"external_force_n": {"r9": [1.0, 0.0]}}), "physics.external_force_n.r9",
+     "no robot"),
+    (lambda s: s.update(physics={"external_force_n": {"r1": [1.0]}}), "physics.external_force_n.r1",
+     "must have 2 numbers"),
 ]
 
 

@@ -28,3 +28,12 @@ controller:
     kp_ns_per_m: 60.0      # velocity loop ~4x faster than the robot's own damping
     ki_n_per_m: 120.0      # removes the damping's steady-state error
     rate_hz: 50.0          # the Robotino firmware's 50 Hz inner loop
+  offset_free:             # offset-free MPC: estimate each robot's unmodelled disturbance (docs/results.md)
+    sdmpc: false           # true: force estimate in (7)-(8); false: the paper's formulation exactly
+    idmpc: false           # true: velocity-offset estimate in (24)
+    force_walk_n: 1.0      # [N per T_s] random walk of the unmodelled force: follows sliding friction in ~1 s
+    position_noise_m: 0.002    # [m] pose frame position noise (camera ~1-2 mm)
+    velocity_noise_m_s: 0.01   # [m/s] pose frame velocity noise (differentiated positions)
+    force_max_n: 8.0       # [N] |d|_inf bound, < u_max: a wrong estimate still leaves force to stop
+    velocity_walk_m_s: 0.02    # [m/s per T_s] IDMPC: random walk of the velocity loop's offset
+    velocity_max_m_s: 0.2      # [m/s] IDMPC: |δ|_inf bound, < v_max
