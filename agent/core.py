@@ -13,12 +13,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agent.disturbance import ForceObserver
 from agent.formation_model import FormationModel
 from agent.idmpc import CentralController, IdmpcController
 from agent.reference import Reference
 from agent.sdmpc import SdmpcController, assumed_positions
 from contract.config.fleet import FleetConfig
 from contract.messages import Command, CommandMode, Iterate, Plan, PoseFrame
+from contract.model import RobotModel
 
 
 @dataclass(frozen=True)
@@ -41,9 +43,18 @@ class SdmpcAgent:
         self.frame: PoseFrame | None = None
         self.reference: Reference | None = None
         self.plan: Plan | None = None
+        # Offset-free option: the estimate of this robot's unmodelled force (None: the paper's (8)).
+        of, rc = fleet.controller.offset_free, fleet.robot
+        self.observer = ForceObserver(RobotModel(rc.mass_kg, rc.damping_ns_per_m), self.ts_s, of) \
+            if of.sdmpc else None
+        self.disturbance: np.ndarray | None = None
 
     def begin_step(self, frame: PoseFrame, reference: Reference) -> None:
         self.frame, self.reference = frame, reference
+        if self.observer is not None:  # frame k's state and the force applied since frame k-1
+            i = self.index
+            x = np.concatenate([frame.positions[i], frame.velocities[i]])
+            self.disturbance = self.observer.update(frame.k, x, self.u_prev)
 
     def receive(self, plan: Plan) -> bool:
         """Keep a neighbour's plan if it is newer than the one we hold."""
@@ -60,7 +71,7 @@ class SdmpcAgent:
         f, i = self.frame, self.index
         x0 = np.concatenate([f.positions[i], f.velocities[i]])
         assumed = assumed_positions(i, f.k, self.plans, f.positions, self.horizon)
-        res = self.controller.step(x0, self.u_prev, assumed, self.reference)
+        res = self.controller.step(x0, self.u_prev, assumed, self.reference, self.disturbance)
         self.plan = Plan(i, f.k, res.states, res.inputs)
         return self.plan, SolveStats(res.status, res.fallback, res.iterations, res.solve_time_us)
 

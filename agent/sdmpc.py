@@ -19,6 +19,13 @@ once in :meth:`SdmpcController.__init__`; a step only computes c, A x(t) and the
 bounds. (The condensed form, U alone with dense matrices, solves the same problem; on 40 inputs
 with 78 dense constraint rows PIQP's dense solver took 1.4x as long, 561 vs 396 us at H = 20.)
 The k = t term of (7) does not depend on z and is dropped.
+
+Offset-free option (``controller.offset_free.sdmpc``, off by default): with an estimate d of
+the robot's unmodelled force (:class:`agent.disturbance.ForceObserver`) the prediction is
+x(k+1) = A x(k) + B (u(k) + d) and the effort term of (7) becomes ||u - u_s||_R with the
+target u_s = -d, the force that cancels d at rest. Both are affine: B d on the right-hand side
+of every dynamics row, 2 R d in the input part of c; P, the constraints and the bounds
+|u| <= u_max, |v| <= v_max are unchanged (hard). With d = 0 this is (7)-(8) exactly.
 """
 
 from __future__ import annotations
@@ -158,6 +165,9 @@ class SdmpcController:
         self._h_u = np.full(2 * h, self.du_max)
         self._c = np.zeros(nx + 2 * h)
         self._c_pos = self._c[: 4 * (h - 1)].reshape(h - 1, 4)[:, 0:2]  # a view: r_i(1..H-1)
+        self._c_u = self._c[nx:].reshape(h, 2)  # a view: u(0..H-1), nonzero only with a disturbance
+        self._b_dyn = self._b[:nx].reshape(h, 4)  # a view: the dynamics rows' right-hand sides
+        self._two_r = 2.0 * self.r
         self._prev: SdmpcResult | None = None
 
     # -- the step ---------------------------------------------------------------------------
@@ -179,13 +189,15 @@ class SdmpcController:
         return self._c
 
     def step(
-        self, x0: np.ndarray, u_prev: np.ndarray, assumed: np.ndarray, reference: Reference
+        self, x0: np.ndarray, u_prev: np.ndarray, assumed: np.ndarray, reference: Reference,
+        disturbance: np.ndarray | None = None,
     ) -> SdmpcResult:
         """Solve (8) from state x0 = [q; q'] (4,) with last applied force u_prev (2,).
 
         ``assumed`` (N, H+1, 2) are the neighbours' assumed positions (row ``index`` unused),
-        e.g. from :func:`assumed_positions`. Never raises on a failed solve: it returns the
-        shifted previous plan with ``fallback=True``.
+        e.g. from :func:`assumed_positions`. ``disturbance`` (2,) [N] is the estimated
+        unmodelled force d of the offset-free option (None: the paper's problem, d = 0). Never
+        raises on a failed solve: it returns the shifted previous plan with ``fallback=True``.
         """
         x0 = np.asarray(x0, dtype=float)
         u_prev = np.asarray(u_prev, dtype=float)
@@ -198,20 +210,40 @@ class SdmpcController:
                 f"assumed: expected shape ({self.n}, {self.horizon + 1}, 2), got {assumed.shape}"
             )
         reference.check(self.horizon, self.n)
+        d = None
+        if disturbance is not None:
+            d = np.asarray(disturbance, dtype=float)
+            if d.shape != (2,):
+                raise ValueError(f"disturbance: expected shape (2,), got {d.shape}")
         self._h_l[0:2] = u_prev - self.du_max
         self._h_u[0:2] = u_prev + self.du_max
-        np.matmul(self.a, x0, out=self._b[0:4])
         c = self.linear_term(x0, assumed, reference)
+        self._disturbance_terms(d)
+        self._b_dyn[0] += self.a @ x0
         res = self.qp.solve(c=c, b=self._b, h_l=self._h_l, h_u=self._h_u)
         if res.ok:
             u = res.z[self._nx:].reshape(self.horizon, 2)
-            out = SdmpcResult(u, self.simulate(x0, u), res.status, False, res.iterations, res.solve_time_us)
         else:
             u = shift_inputs(self._prev.inputs) if self._prev is not None else np.zeros((self.horizon, 2))
-            out = SdmpcResult(u, self.simulate(x0, u), res.status, True, res.iterations, res.solve_time_us)
+        states = self.simulate(x0, u, d)
+        out = SdmpcResult(u, states, res.status, not res.ok, res.iterations, res.solve_time_us)
         self._prev = out
         return out
 
-    def simulate(self, x0: np.ndarray, inputs: np.ndarray) -> np.ndarray:
-        """States (H+1, 4) of model (4) from x0 under inputs (H, 2)."""
-        return (self._phi_flat @ x0 + self._gam_flat @ inputs.ravel()).reshape(self.horizon + 1, 4)
+    def _disturbance_terms(self, d: np.ndarray | None) -> None:
+        """The affine terms of the offset-free option, written in place: the dynamics rows'
+        right-hand sides B d (x0's A x0 is added to the first by the caller) and the input
+        part of c, 2 R d (from ||u + d||_R^2 = ||u - u_s||_R^2 with u_s = -d); zeros for d = None."""
+        if d is None:
+            self._b_dyn[:] = 0.0
+            self._c_u[:] = 0.0
+        else:
+            self._b_dyn[:] = self.b @ d
+            self._c_u[:] = self._two_r @ d
+
+    def simulate(
+        self, x0: np.ndarray, inputs: np.ndarray, disturbance: np.ndarray | None = None
+    ) -> np.ndarray:
+        """States (H+1, 4) of model (4) from x0 under inputs (H, 2) (plus a constant force d (2,))."""
+        u = inputs if disturbance is None else inputs + disturbance
+        return (self._phi_flat @ x0 + self._gam_flat @ u.ravel()).reshape(self.horizon + 1, 4)
