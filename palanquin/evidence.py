@@ -71,6 +71,39 @@ def summarize(result: RunResult) -> dict:
         "collisions": collisions(result),
         "plate": result.plate,
         **navigation_figures(result),
+        **motion_figures(result),
+    }
+
+
+def motion_figures(result: RunResult) -> dict:
+    """Formation error peak (whole run, and RMS / peak while the formation is scaled below 1),
+    acceleration and jerk RMS (whole run and until the goal).
+
+    a_i(k) = (v_i(k+1) - v_i(k)) / T_s from the sampled velocities, jerk the same on a;
+    RMS = sqrt(mean_{k,i} ||.||^2). "Scaled": from the first step with scale < 1 to the last
+    (the shrink, the passage and the regrowth); None for runs that never shrink.
+    """
+    ts = result.fleet.controller.ts_s
+    e_form = formation_error(result)
+    acc = np.diff(result.velocities, axis=0) / ts  # (K, N, 2)
+    jerk = np.diff(acc, axis=0) / ts
+
+    def rms(x: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(np.sum(x**2, axis=-1)))) if x.size else 0.0
+
+    arrived = navigation_figures(result)["time_to_goal_s"]
+    k_goal = result.steps if arrived is None else max(2, int(round(arrived / ts)))
+    scaled = {"rms_m": None, "peak_m": None, "from_s": None, "to_s": None}
+    if result.scales is not None and (result.scales < 1.0 - 1e-9).any():
+        idx = np.flatnonzero(result.scales < 1.0 - 1e-9)
+        window = e_form[idx[0]: idx[-1] + 1]
+        scaled = {"rms_m": float(np.sqrt(np.mean(window**2))), "peak_m": float(window.max()),
+                  "from_s": float(idx[0] * ts), "to_s": float(idx[-1] * ts)}
+    return {
+        "formation_error_peak_m": float(e_form.max(initial=0.0)),
+        "formation_error_scaled": scaled,
+        "acceleration_rms_m_s2": {"run": rms(acc), "until_goal": rms(acc[:k_goal])},
+        "jerk_rms_m_s3": {"run": rms(jerk), "until_goal": rms(jerk[: k_goal - 1])},
     }
 
 

@@ -19,6 +19,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scheme", choices=SCHEMES, help="override the fleet's controller scheme")
     p.add_argument("--iterations", type=int, help="IDMPC iterations per step (n_max)")
     p.add_argument("--duration", type=float, help="simulated duration [s] (default: the scenario's)")
+    p.add_argument("--offset-free", choices=("on", "off"),
+                   help="override controller.offset_free for the scheme run (the disturbance estimate)")
     p.add_argument("--out", type=Path, help="run directory (default runs/<scenario>-<scheme>)")
     p.add_argument("--record", action="store_true",
                    help="also write every message of the run to DIR/run.mcap (docs/recording.md)")
@@ -31,6 +33,8 @@ def main(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     fleet = scenario.fleet.with_scheme(args.scheme, args.iterations)
+    if args.offset_free is not None:
+        fleet = fleet.with_offset_free(args.offset_free == "on")
     scenario = dataclasses.replace(scenario, fleet=fleet)
     if args.duration is not None and args.duration <= 0:
         from contract.config.loader import ConfigError
