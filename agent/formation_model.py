@@ -90,18 +90,29 @@ class FormationModel:
         """Columns of robot i in U."""
         return slice(2 * self.horizon * i, 2 * self.horizon * (i + 1))
 
-    def linear_term(self, positions: np.ndarray, v_prev: np.ndarray, reference: Reference) -> np.ndarray:
-        """c (2NH,) of the condensed cost for positions (N, 2) and previous velocities ū(t-1)."""
+    def linear_term(
+        self, positions: np.ndarray, v_prev: np.ndarray, reference: Reference,
+        offset: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """c (2NH,) of the condensed cost for positions (N, 2) and previous velocities ū(t-1).
+
+        ``offset`` (N, 2) [m/s]: the estimated velocity offsets δ of the offset-free option; the
+        robots then move at ū + δ, so the free response gains Ψ δ (y(k) += k M δ). None: δ = 0.
+        """
         reference.check(self.horizon, self.n)
         y0 = formation_state(positions)[2 * self.n :]
         yd = np.concatenate([reference.com[self.ks], -reference.offsets[self.ks].reshape(len(self.ks), -1)],
                             axis=1)  # (H-1, ny)
-        e = np.tile(y0, len(self.ks)) + self.psi @ v_prev.ravel() - yd.ravel()
+        drift = v_prev if offset is None else v_prev + offset
+        e = np.tile(y0, len(self.ks)) + self.psi @ drift.ravel() - yd.ravel()
         return self._c_from_e @ e
 
-    def cost(self, u: np.ndarray, positions: np.ndarray, v_prev: np.ndarray, reference: Reference) -> float:
+    def cost(
+        self, u: np.ndarray, positions: np.ndarray, v_prev: np.ndarray, reference: Reference,
+        offset: np.ndarray | None = None,
+    ) -> float:
         """J (23) without its constant term, for U (2NH,) — for comparisons of candidates."""
-        return float(0.5 * u @ self.p @ u + self.linear_term(positions, v_prev, reference) @ u)
+        return float(0.5 * u @ self.p @ u + self.linear_term(positions, v_prev, reference, offset) @ u)
 
     def velocities(self, u_i: np.ndarray, v_prev_i: np.ndarray) -> np.ndarray:
         """Robot velocities ū_i(t..t+H-1) (H, 2) from its Δū sequence (H, 2)."""

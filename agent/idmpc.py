@@ -13,6 +13,12 @@ Algorithm 2 for robot i at step t:
 The local Hessian is the (i, i) block of the formation model's P; only the linear term
 c_i = c[i] + P[i, -i] U_{-i} changes between rounds. Data that does not arrive keeps the
 previous iterate (at n = 0 the shifted candidate), which keeps every iterate feasible.
+
+Offset-free option (``controller.offset_free.idmpc``, off by default): every agent estimates
+every robot's velocity offset δ_j (the velocity loop's lag, an unmodelled push) from the pose
+frames and the commanded ū_j(t-1) (:class:`agent.disturbance.VelocityOffsetObserver`), and
+the prediction of (24) moves the robots at ū + δ: an affine term Ψ δ in the linear term. The
+velocity bounds and the terminal ū(t+H-1) = 0 stay on the commanded ū (hard).
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agent.disturbance import VelocityOffsetObserver
 from agent.formation_model import FormationModel, shift_sequence
 from agent.qp import DenseQP
 from agent.reference import Reference
@@ -71,6 +78,9 @@ class IdmpcController:
         self._c_full = np.zeros(2 * self.n * self.horizon)
         self._positions = np.zeros((self.n, 2))
         self._reference: Reference | None = None
+        of = fleet.controller.offset_free
+        self.observer = VelocityOffsetObserver(self.n, fleet.controller.ts_s, of) if of.idmpc else None
+        self.offset: np.ndarray | None = None  # δ (N, 2) [m/s] with the offset-free option
 
     def reset(self, v_prev: np.ndarray) -> None:
         """Initial feasible sequences of Algorithm 2 for robots moving at v_prev (N, 2):
@@ -91,7 +101,9 @@ class IdmpcController:
                 self.v_prev[j] += applied
         self.k, self.round = k, 0
         self._positions, self._reference = positions, reference
-        self._c_full = self.model.linear_term(positions, self.v_prev, reference)
+        if self.observer is not None:  # frame k's positions, the velocities commanded since k-1
+            self.offset = self.observer.update(k, positions, self.v_prev)
+        self._c_full = self.model.linear_term(positions, self.v_prev, reference, self.offset)
 
     def receive(self, it: Iterate) -> bool:
         """Take robot j's iterate of the current round; returns whether it was used."""
@@ -101,7 +113,7 @@ class IdmpcController:
         self.u[j] = it.du
         if not np.array_equal(self.v_prev[j], it.v_prev):  # our memory of j was stale
             self.v_prev[j] = it.v_prev
-            self._c_full = self.model.linear_term(self._positions, self.v_prev, self._reference)
+            self._c_full = self.model.linear_term(self._positions, self.v_prev, self._reference, self.offset)
         return True
 
     def solve_round(self) -> RoundResult:
