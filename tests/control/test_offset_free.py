@@ -14,11 +14,13 @@ import dataclasses
 
 import numpy as np
 import pytest
+import quadprog
 
 from agent.core import SdmpcAgent
-from agent.disturbance import ForceObserver
+from agent.disturbance import ForceObserver, VelocityOffsetObserver
+from agent.formation_model import FormationModel, formation_state
 from agent.reference import Reference
-from agent.sdmpc import shift_states
+from agent.sdmpc import SdmpcController, shift_states
 from contract.config.fleet import OffsetFreeConfig
 from contract.config.world import PhysicsConfig
 from contract.messages import PoseFrame
@@ -26,6 +28,8 @@ from contract.model import RobotModel
 from palanquin.evidence import com_error, constraint_violation
 from palanquin.runner import run
 from sim.simulator import Simulator
+from tests.control.test_sdmpc import affine_map, complex_step_gradient, cost_from_paper, random_problem
+from tests.control.util import random_reference
 
 PUSH = {"r1": np.array([1.5, -0.8]), "r3": np.array([-0.6, 1.2])}  # [N], small: no bound is active
 SETPOINT = np.array([5.0, 5.0])
@@ -106,6 +110,98 @@ def test_the_estimate_is_clipped_and_the_bounds_stay_hard(scenario):
         d = obs.update(k, x, np.zeros(2))
         x = a @ x + b @ np.array([12.0, -30.0])
     np.testing.assert_allclose(d, [8.0, -8.0])
+
+
+# -- the affine terms against the problem written out ------------------------------------
+@pytest.mark.parametrize("seed", range(3))
+def test_sdmpc_with_a_force_estimate_solves_7_8_with_the_force_in_the_model(fleet, seed):
+    """Independent answer: (7)-(8) with x(k+1) = A x + B (u + d) and effort ||u + d||_R (target
+    u_s = -d), written by simulation in w = u + d (cost_from_paper of w), with the bounds on u
+    (|w - d| <= u_max, the rate bounds from u_prev + d), solved by quadprog."""
+    rng = np.random.default_rng(300 + seed)
+    index = seed % fleet.n
+    ctrl = SdmpcController(index, fleet)
+    x0, u_prev, assumed, ref = random_problem(rng, fleet, index)
+    d = rng.uniform(-6.0, 6.0, 2)
+    res = ctrl.step(x0, u_prev, assumed, ref, d)
+    assert not res.fallback
+    a, b = RobotModel(fleet.robot.mass_kg, fleet.robot.damping_ns_per_m).discrete(fleet.controller.ts_s)
+    h, nz = ctrl.horizon, 2 * ctrl.horizon
+    dd = np.tile(d, h)
+
+    def f(u):
+        return cost_from_paper(u + dd, x0, assumed, ref, ctrl, a, b)
+
+    def states(u):
+        xs = [x0]
+        for k in range(h):
+            xs.append(a @ xs[-1] + b @ (u.reshape(h, 2)[k] + d))
+        return np.array(xs)
+
+    g0 = complex_step_gradient(f, np.zeros(nz))
+    hess = np.column_stack([complex_step_gradient(f, np.eye(nz)[m]) - g0 for m in range(nz)])
+    hess = 0.5 * (hess + hess.T)
+    v_mat, v0 = affine_map(lambda u: states(u)[ctrl.v_steps, 2:4].ravel(), nz)
+    e_mat, e0 = affine_map(lambda u: states(u)[h, 2:4], nz)
+    d_mat, d0 = affine_map(lambda u: np.diff(np.vstack([u_prev, u.reshape(-1, 2)]), axis=0).ravel(), nz)
+    eye = np.eye(nz)
+    c_rows = [e_mat, eye, -eye, d_mat, -d_mat, v_mat, -v_mat]
+    b_rows = [-e0, -np.full(nz, ctrl.u_max), -np.full(nz, ctrl.u_max), -ctrl.du_max - d0,
+              -ctrl.du_max + d0, -ctrl.v_max - v0, -ctrl.v_max + v0]
+    u_ref = quadprog.solve_qp(hess, -g0, np.vstack(c_rows).T, np.concatenate(b_rows), meq=e_mat.shape[0])[0]
+    np.testing.assert_allclose(res.inputs.ravel(), u_ref, atol=1e-5)
+    np.testing.assert_allclose(res.states, states(res.inputs.ravel()), atol=1e-9)  # the plan it sends
+    # d = 0 (and None) is the paper's problem exactly
+    paper = SdmpcController(index, fleet).step(x0, u_prev, assumed, ref)
+    zero = SdmpcController(index, fleet).step(x0, u_prev, assumed, ref, np.zeros(2))
+    np.testing.assert_array_equal(paper.inputs, zero.inputs)
+
+
+def test_idmpc_prediction_with_velocity_offsets_is_robots_moving_at_u_plus_offset(fleet):
+    """J (23) from the condensed model with offsets δ equals J summed literally over robots
+    that move at ū + δ, up to a constant in U (compared between two random U)."""
+    rng = np.random.default_rng(5)
+    fleet = fleet.with_scheme("idmpc")
+    model = FormationModel(fleet)
+    n, h, ts = fleet.n, fleet.controller.horizon, fleet.controller.ts_s
+    positions, v_prev = rng.uniform(0.0, 8.0, (n, 2)), rng.uniform(-0.2, 0.2, (n, 2))
+    ref, offset = random_reference(rng, fleet), rng.uniform(-0.1, 0.1, (n, 2))
+    q, r = fleet.controller.idmpc.q, fleet.controller.idmpc.r
+
+    def literal(du: np.ndarray) -> float:  # du (N, H, 2), robot-major as U
+        x, v, total = positions.copy(), v_prev.copy(), 0.0
+        for k in range(h):
+            total += sum(du[i, k] @ r @ du[i, k] for i in range(n))
+            v = v + du[:, k]
+            x = x + ts * (v + offset)
+            if k < h - 1:
+                y = formation_state(x)[2 * n:].reshape(-1, 2)
+                yd = np.vstack([ref.com[k + 1], -ref.offsets[k + 1]])
+                total += sum(e @ q @ e for e in y - yd)
+        return total
+
+    u1, u2 = rng.normal(0, 0.05, (2, n, h, 2))
+    lhs = (model.cost(u1.ravel(), positions, v_prev, ref, offset)
+           - model.cost(u2.ravel(), positions, v_prev, ref, offset))
+    assert lhs == pytest.approx(literal(u1) - literal(u2), rel=1e-9)
+    assert model.cost(u1.ravel(), positions, v_prev, ref, None) != pytest.approx(
+        model.cost(u1.ravel(), positions, v_prev, ref, offset), rel=1e-6)
+
+
+def test_the_velocity_offset_estimate_converges_for_robots_moving_off_their_commands():
+    """Robots that move at ū + δ (δ constant): every robot's estimate within 5 % from 2 s on."""
+    rng = np.random.default_rng(9)
+    n, ts = 5, 0.2
+    obs = VelocityOffsetObserver(n, ts, OffsetFreeConfig())
+    delta = rng.uniform(-0.15, 0.15, (n, 2))
+    x = rng.uniform(0, 5, (n, 2))
+    v = np.zeros((n, 2))
+    for k in range(20):
+        est = obs.update(k, x, v)
+        if k >= 10:
+            np.testing.assert_allclose(est, delta, atol=0.05 * np.abs(delta).max())
+        v = rng.uniform(-0.3, 0.3, (n, 2))  # the velocities commanded for the next period
+        x = x + ts * (v + delta)
 
 
 # -- the steady formation offset ------------------------------------------------------------
