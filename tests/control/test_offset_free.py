@@ -113,6 +113,9 @@ def test_the_estimate_is_clipped_and_the_bounds_stay_hard(scenario):
 
 
 # -- the affine terms against the problem written out ------------------------------------
+_HESSIAN: dict[str, np.ndarray] = {}
+
+
 @pytest.mark.parametrize("seed", range(3))
 def test_sdmpc_with_a_force_estimate_solves_7_8_with_the_force_in_the_model(fleet, seed):
     """Independent answer: (7)-(8) with x(k+1) = A x + B (u + d) and effort ||u + d||_R (target
@@ -139,8 +142,10 @@ def test_sdmpc_with_a_force_estimate_solves_7_8_with_the_force_in_the_model(flee
         return np.array(xs)
 
     g0 = complex_step_gradient(f, np.zeros(nz))
-    hess = np.column_stack([complex_step_gradient(f, np.eye(nz)[m]) - g0 for m in range(nz)])
-    hess = 0.5 * (hess + hess.T)
+    if "hess" not in _HESSIAN:  # (7)'s Hessian in U is the same for every robot, state and d
+        cols = [complex_step_gradient(f, np.eye(nz)[m]) - g0 for m in range(nz)]
+        _HESSIAN["hess"] = 0.5 * (np.column_stack(cols) + np.column_stack(cols).T)
+    hess = _HESSIAN["hess"]
     v_mat, v0 = affine_map(lambda u: states(u)[ctrl.v_steps, 2:4].ravel(), nz)
     e_mat, e0 = affine_map(lambda u: states(u)[h, 2:4], nz)
     d_mat, d0 = affine_map(lambda u: np.diff(np.vstack([u_prev, u.reshape(-1, 2)]), axis=0).ravel(), nz)
