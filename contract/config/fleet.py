@@ -102,8 +102,11 @@ class OffsetFreeConfig:
     Both estimates are clipped to the bounds below; |u| <= u_max, |v| <= v_max stay hard.
     """
 
-    sdmpc: bool = False  # off until the measurements favour it (docs/results.md, "Offset-free MPC")
-    idmpc: bool = False  # off: the velocity-offset estimate did not help (docs/results.md)
+    # Off: the paper's (7)-(8). On, with the plate, 10x more rigid (docs/results.md, "Offset-free
+    # MPC"); not the default because on velocity-driven robots (the Robotino's REST API) the
+    # "disturbance" is the robot's own velocity loop, and the estimate saturates.
+    sdmpc: bool = False
+    idmpc: bool = False  # off: the velocity-offset estimate made IDMPC worse (docs/results.md)
     # How fast the unmodelled force may change: the std of its random walk per T_s [N]. 1 N
     # per step lets the estimate follow the plate's sliding friction (4-9 N, reversing as the
     # formation shrinks and grows) within about a second.

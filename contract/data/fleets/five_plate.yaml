@@ -30,8 +30,8 @@ controller:
     ki_n_per_m: 120.0      # removes the damping's steady-state error
     rate_hz: 50.0          # the Robotino firmware's 50 Hz inner loop
   offset_free:             # offset-free MPC: estimate each robot's unmodelled disturbance (docs/results.md)
-    sdmpc: false           # true: force estimate in (7)-(8); false: the paper's formulation exactly
-    idmpc: false           # true: velocity-offset estimate in (24)
+    sdmpc: false           # true: force estimate in (7)-(8) (force-driven robots); false: the paper's
+    idmpc: false           # true: velocity-offset estimate in (24); made IDMPC worse, see docs/results.md
     force_walk_n: 1.0      # [N per T_s] random walk of the unmodelled force: follows sliding friction in ~1 s
     position_noise_m: 0.002    # [m] pose frame position noise (camera ~1-2 mm)
     velocity_noise_m_s: 0.01   # [m/s] pose frame velocity noise (differentiated positions)
