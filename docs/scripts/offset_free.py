@@ -163,11 +163,11 @@ def pictures(out: Path, img: Path) -> None:
         curves = np.load(out / "figure2.npz")
         fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4))
         t = np.arange(curves["sdmpc"].size) * ts
-        for label in curves.files:
-            ax.plot(t, curves[label], lw=1.6 if label in ("sdmpc", "idmpc n_max=1") else 0.9, label=label)
+        for m, label in enumerate(curves.files):
+            lw = 1.8 if label in ("sdmpc", "idmpc n_max=1") else 0.9
+            ax.plot(t, curves[label], color=f"C{m}", lw=lw, label=label)
             if label != "sdmpc":
-                bx.plot(t, curves[label] - curves["sdmpc"], lw=1.6 if label == "idmpc n_max=1" else 0.9,
-                        label=label)
+                bx.plot(t, curves[label] - curves["sdmpc"], color=f"C{m}", lw=lw, label=label)
         bx.axhspan(-0.05, 0.05, color="0.9")
         ax.set(xlabel="t [s]", ylabel="COM error [m]", title="formation_acquisition (Figure 2)", xlim=(0, 20))
         bx.set(xlabel="t [s]", ylabel="COM error minus SDMPC's [m]", title="gap to SDMPC (grey: ±5 cm)",
