@@ -201,7 +201,6 @@ class FleetConfig:
             ctrl = replace(ctrl, ts_s=ts_s, pi=replace(ctrl.pi, rate_hz=rate))
         return replace(self, controller=ctrl)
 
-
     def with_offset_free(self, on: bool) -> FleetConfig:
         """A copy with ``controller.offset_free`` switched on or off for this fleet's scheme
         (command line; the central MPC has no such option)."""
