@@ -31,12 +31,24 @@ import numpy as np
 
 from agent.core import CentralAgent, IdmpcAgent, SdmpcAgent
 from agent.formation_model import FormationModel
+from agent.inputs import FrameGate, in_window
 from agent.navigator import Navigator, closest_range_m
 from agent.reference import Reference
 from contract import keys
 from contract.bus import Bus, Subscription
 from contract.config.fleet import FleetConfig
-from contract.messages import Command, CommandMode, Iterate, Map, Path, Plan, PoseFrame, Scan, Telemetry
+from contract.messages import (
+    Command,
+    CommandMode,
+    Iterate,
+    Map,
+    Message,
+    Path,
+    Plan,
+    PoseFrame,
+    Scan,
+    Telemetry,
+)
 from contract.messages import Reference as ReferenceMsg
 from contract.wire import Reason
 
@@ -69,6 +81,8 @@ class Counters:
     stale_poses: int = 0
     stopped_steps: int = 0
     fallbacks: int = 0
+    epochs: int = 0  # pose-source restarts (or jumps) followed
+    unsafe_commands: int = 0  # commands replaced by a stop: not finite or beyond the limits
 
 
 class AgentNode:
@@ -127,6 +141,9 @@ class AgentNode:
         self.path: Path | None = None
         self._iterate_buffer: dict[tuple[int, int, int], Iterate] = {}
         self._stopped = True  # until the formation is complete and a mission has arrived
+        self.window = fleet.network.step_window
+        self.gate = FrameGate(self.ts_s, self.window)
+        self._k_now = 0  # the step being done: the reference of the acceptance windows
         self.stop_reason = "starting"  # why the robot is held (when it is)
         self._new_core()
 
@@ -143,31 +160,87 @@ class AgentNode:
     # -- inputs ------------------------------------------------------------------------------
     def latest_pose(self) -> PoseFrame | None:
         got = self.poses.latest()
-        return None if got is None else got.msg
+        if got is None:
+            return None
+        if not isinstance(got.msg, PoseFrame):  # another message type on the pose key
+            self.bus.reject(Reason.BAD_HEADER)
+            return None
+        return got.msg
+
+    # -- acceptance: which decoded messages may enter a step (agent/inputs.py) ---------------
+    def next_frame(self) -> PoseFrame | None:
+        """The newest pose frame if this agent should step on it, else None.
+
+        Frames go through the :class:`~agent.inputs.FrameGate`: a frame whose k the clock does
+        not explain is held until the next frame confirms a restarted source (then the
+        controllers restart from the measured state, as after a stop) or shows it a stray
+        (dropped, counted ``OUT_OF_WINDOW``).
+        """
+        frame = self.latest_pose()
+        if frame is None:
+            return None
+        frame, new_epoch = self.gate.admit(frame, self.bus.now_s())
+        for _ in range(self.gate.take_rejected()):
+            self.bus.reject(Reason.OUT_OF_WINDOW)
+        if new_epoch:
+            self.counters.epochs += 1
+            self._new_epoch()
+        return frame
+
+    def _new_epoch(self) -> None:
+        """The pose source restarted: nothing held from before may steer a step."""
+        self._new_core()
+        self._refs.clear()
+        self._last_ref = None
+        self._scan_held.clear()
+
+    def _admit(self, msg: Message, kind: type, k: int, robot: int | None = None) -> bool:
+        """Whether ``msg`` is a ``kind`` of robot ``robot`` (None: any) for a step within the
+        window around this step; if not it is dropped and counted by reason."""
+        if not isinstance(msg, kind) or (robot is not None and msg.robot != robot):
+            self.bus.reject(Reason.BAD_HEADER)  # another type, or another robot's on robot j's key
+            return False
+        if not in_window(k, self._k_now, self.window):
+            self.bus.reject(Reason.OUT_OF_WINDOW)
+            return False
+        return True
+
+    def _safe(self, cmd: Command) -> Command:
+        """The command if it is finite and within the robot's limits, else a stop (counted)."""
+        rc = self.fleet.robot
+        vals = np.concatenate([cmd.force, cmd.velocity])
+        if (np.all(np.isfinite(vals)) and np.abs(cmd.force).max() <= rc.u_max_n * (1 + 1e-3)
+                and np.abs(cmd.velocity).max() <= rc.v_max_m_s * (1 + 1e-3)):
+            return cmd
+        self.counters.unsafe_commands += 1
+        self._stopped = True  # the controllers restart from the measured state next step
+        self.stop_reason = "unsafe command"
+        return Command(self.index, cmd.k, CommandMode.VELOCITY, np.zeros(2), np.zeros(2))
 
     def _take_path(self) -> bool:
         """The mission (a Path from robot -1); paths planned by the navigator are not missions."""
         for got in self.paths.take():
-            if isinstance(got.msg, Path) and got.msg.robot == -1 and got.msg.waypoints_m.shape[0] > 0:
-                self.path = got.msg
+            msg = got.msg
+            if not isinstance(msg, Path):
+                self.bus.reject(Reason.BAD_HEADER)
+            elif msg.robot == -1:
+                self.path = msg
+            elif not self.is_navigator_index(msg.robot):  # paths are planned by the navigator only
+                self.bus.reject(Reason.NOT_SOURCE)
         return self.path is not None
 
     def _take_plans(self) -> None:
         for j, sub in self.plans.items():
             for r in sub.take():
-                if isinstance(r.msg, Plan) and r.msg.robot == j:
+                if self._admit(r.msg, Plan, r.msg.k, j):
                     self.core.receive(r.msg)
-                else:  # another type, or another robot's plan on robot j's key
-                    self.bus.reject(Reason.BAD_HEADER)
 
     def _take_iterates(self) -> None:
         for j, sub in self.iterates.items():
             for r in sub.take():
                 it = r.msg
-                if isinstance(it, Iterate) and it.robot == j:
+                if self._admit(it, Iterate, it.k, j):
                     self._iterate_buffer[(it.k, it.iteration, it.robot)] = it
-                else:
-                    self.bus.reject(Reason.BAD_HEADER)
 
     def formation_complete(self) -> bool:
         """Every robot's agent token is present."""
@@ -180,14 +253,26 @@ class AgentNode:
     # -- navigation (fleets with a navigation section) -------------------------------------
     def _take_references(self) -> None:
         for r in self.references.take():
-            if isinstance(r.msg, ReferenceMsg):
-                self._refs[r.msg.k] = r.msg
+            if self.is_navigator:  # it makes its own (and hears it back): nobody else's counts
+                continue
+            if not isinstance(r.msg, ReferenceMsg) or not self.is_navigator_index(r.msg.robot):
+                self.bus.reject(Reason.NOT_SOURCE if isinstance(r.msg, ReferenceMsg) else Reason.BAD_HEADER)
+            elif self._admit(r.msg, ReferenceMsg, r.msg.k):
+                self._refs.setdefault(r.msg.k, r.msg)  # the first for a step stands
+
+    def is_navigator_index(self, robot: int) -> bool:
+        """Whether robot index ``robot`` is the fleet's navigator (the mapping robot)."""
+        return self.nav_cfg is not None and robot == self.fleet.index(self.nav_cfg.mapper)
 
     def _take_scans(self) -> None:
         for key, sub in self.scans.items():
             got = sub.latest()
-            if got is not None and isinstance(got.msg, Scan):
+            if got is None:
+                continue
+            if isinstance(got.msg, Scan) and got.msg.robot == key[0]:  # k: the sensor's own counter
                 self._scan_held[key] = got.msg
+            else:
+                self.bus.reject(Reason.BAD_HEADER)
 
     def _navigate(self, frame: PoseFrame) -> Generator[Wait, None, ReferenceMsg]:
         """The navigator's part of a step: map, plan, scale, time; publish the reference."""
@@ -273,6 +358,7 @@ class AgentNode:
         wall_start = self.bus.wall_s()
         c = self.counters
         c.steps += 1
+        self._k_now = frame.k
         if not self._take_path():
             yield Wait(self._take_path, self._deadline(t_start, 0.5), (self.paths,))
         if self.lockstep and not self.formation_complete():
@@ -328,7 +414,7 @@ class AgentNode:
             plan, last = core.solve()
             solve_s += last.solve_time_us * 1e-6
             self.bus.publish(self.key_plan, plan)
-            cmd = core.command()
+            cmd = self._safe(core.command())
         elif self.scheme == "idmpc":
             core_i: IdmpcAgent = self.core  # type: ignore[assignment]
             core_i.begin_step(frame, ref)
@@ -340,7 +426,7 @@ class AgentNode:
                 if n == self.iterations - 1:
                     # Algorithm 2 applies the robot's own final iterate: command now; the others'
                     # final iterates are still awaited below, for the next step's candidates.
-                    cmd = core_i.command()
+                    cmd = self._safe(core_i.command())
                     self.bus.publish(self.key_cmd, cmd)
                     commanded_s = self.bus.wall_s()
 
@@ -371,7 +457,7 @@ class AgentNode:
             core_c: CentralAgent = self.core  # type: ignore[assignment]
             cmds, last = core_c.step(frame, ref)
             solve_s += last.solve_time_us * 1e-6
-            cmd = cmds[self.index]
+            cmd = self._safe(cmds[self.index])
         if last is not None and last.fallback:
             c.fallbacks += 1
         if self.scheme != "idmpc":

@@ -5,6 +5,13 @@ node's step generator with real waits (until each wait's deadline in real time, 
 lockstep timeout in lockstep), ping the systemd watchdog from the loop itself, send the
 step's telemetry when its time budget is over, and hold the robot at zero velocity when no
 pose has arrived for ``network.pose_max_age_s``.
+
+A stall of the process itself (SIGSTOP and SIGCONT, a long GC pause, a swapped-out process)
+is noticed as a gap in the loop. The others have meanwhile seen our link lease expire; Zenoh
+reconnects and re-sends the declarations (our liveliness token, subscriptions) on its own, so
+the agent waits for that rather than taking the simulator's absent token for the end of the
+run, and rejoins on the next fresh pose frame (the frame gate lets the step index jump by
+the time that passed; the controllers restart from the measured state after the stop).
 """
 
 from __future__ import annotations
@@ -23,6 +30,9 @@ from contract.messages import Command, CommandMode
 from contract.sdnotify import Notifier
 
 log = logging.getLogger("palanquin.agent")
+
+STALL_S = 1.0  # a loop iteration this much longer than its longest wait is a stall of the process [s]
+REJOIN_S = 2.0  # after a stall, allow the link lease plus this for the links to come back [s]
 
 
 def drive(gen: Generator[Wait, None, Command], bus: Bus, *, lockstep_timeout_s: float,
@@ -62,8 +72,16 @@ def main(
              "lockstep" if lockstep else "real time")
     last_k, last_frame_s, sim_seen = -1, bus.now_s(), False
     max_age = fleet.network.pose_max_age_s
+    longest_s = 0.25 + (0.0 if lockstep else fleet.controller.ts_s)  # one wait, one step
+    t_loop, rejoin_until = bus.now_s(), -1.0
     try:
         while not stop.is_set():
+            gap = bus.now_s() - t_loop
+            if not lockstep and gap > longest_s + STALL_S:
+                rejoin_until = bus.now_s() + fleet.network.lease_s + REJOIN_S
+                log.warning("agent %s stalled for %.1f s: rejoining (links, then fresh pose frames)",
+                            robot_id, gap)
+            t_loop = bus.now_s()
             notifier.watchdog()
             responder.poll()
             until, due = bus.now_s() + 0.25, node.telemetry_due_s
@@ -72,14 +90,16 @@ def main(
             responder.poll()
             present = bool(sim.alive())
             sim_seen |= present
-            if exit_with_sim and sim_seen and not present:
+            if exit_with_sim and sim_seen and not present and bus.now_s() >= rejoin_until:
                 log.info("simulator gone: stopping")
                 break
-            frame = node.latest_pose()
-            if frame is not None and frame.k != last_k:
+            epochs = node.counters.epochs
+            frame = node.next_frame()
+            if frame is not None:
                 node.flush_telemetry()  # the previous step's, if its budget has not run out yet
-                if frame.k < last_k:
-                    log.warning("pose frames restarted at k=%d (was %d)", frame.k, last_k)
+                if node.counters.epochs != epochs:
+                    log.warning("pose source restarted or jumped: k=%d (was %d); controllers restarted",
+                                frame.k, last_k)
                 last_k, last_frame_s = frame.k, bus.now_s()
                 drive(node.step(frame), bus, lockstep_timeout_s=fleet.network.lockstep_timeout_s,
                       notifier=notifier, stop=stop)

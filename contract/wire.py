@@ -153,6 +153,10 @@ class Reason(IntEnum):
     NOT_FINITE = 10
     OUT_OF_RANGE = 11  # a value outside its documented range (bool, quality, mode, ...)
     INTERNAL = 12  # a decoder bug caught by the safety net; never expected
+    # Receiver-side checks of decoded messages (contract.bus.Bus.reject), not decoder results:
+    OUT_OF_WINDOW = 13  # step k too far from the receiver's own step, or a pose source's k jump
+    #   that the next frame did not confirm (agent/inputs.py)
+    NOT_SOURCE = 14  # sent by a robot that does not send this (a Reference not from the navigator)
 
 
 @dataclass(frozen=True)

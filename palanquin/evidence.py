@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import json
 import logging
+import os
 from pathlib import Path
 
 import numpy as np
@@ -66,6 +67,9 @@ def summarize(result: RunResult) -> dict:
         "solve_time_us": _percentiles(times),
         "fallbacks": int(result.fallback.sum()),
         "late_commands": int(result.late_commands),
+        "watchdog_stops": int(result.watchdog_stops),
+        "rejected": {"sim": dict(result.rejected)},
+        "complete": True,
         "wall_time_s": result.wall_time_s,
         "sim_time_s": result.steps * ctrl.ts_s,
         "collisions": collisions(result),
@@ -141,20 +145,83 @@ def _percentiles(values: np.ndarray) -> dict[str, float]:
     }
 
 
+TRACE_COLUMNS = ["k", "t", "robot", "x", "y", "vx", "vy", "ux", "uy", "com_x", "com_y", "ref_x", "ref_y"]
+
+
 def write_trace(result: RunResult, path: Path) -> None:
     """One row per robot per step: k, t, robot, x, y, vx, vy, ux, uy, com_x, com_y, ref_x, ref_y."""
-    ts = result.fleet.controller.ts_s
-    com = result.positions.mean(axis=1)
     mean_force = result.forces.mean(axis=1)  # (K, N, 2) mean force over each period
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["k", "t", "robot", "x", "y", "vx", "vy", "ux", "uy", "com_x", "com_y", "ref_x", "ref_y"])
+        w.writerow(TRACE_COLUMNS)
         for k in range(result.steps + 1):
-            for i, rid in enumerate(result.fleet.ids):
-                u = mean_force[k, i] if k < result.steps else (np.nan, np.nan)
-                p, v = result.positions[k, i], result.velocities[k, i]
-                w.writerow([k, f"{k * ts:.6f}", rid, *_fmt(p), *_fmt(v), *_fmt(u), *_fmt(com[k]),
-                            *_fmt(result.com_ref[k])])
+            u = mean_force[k] if k < result.steps else np.full((result.fleet.n, 2), np.nan)
+            w.writerows(_trace_rows(result.fleet, k, result.positions[k], result.velocities[k], u,
+                                    result.com_ref[k]))
+
+
+def _trace_rows(fleet, k: int, positions: np.ndarray, velocities: np.ndarray, forces: np.ndarray,
+                com_ref: np.ndarray) -> list[list]:
+    """Step k's rows of trace.csv: positions, velocities (N, 2) at k, the mean force (N, 2) over
+    period k (NaN after the last step), the COM reference (2,) at k."""
+    t = f"{k * fleet.controller.ts_s:.6f}"
+    com = _fmt(positions.mean(axis=0))
+    ref = _fmt(com_ref)
+    return [[k, t, rid, *_fmt(positions[i]), *_fmt(velocities[i]), *_fmt(forces[i]), *com, *ref]
+            for i, rid in enumerate(fleet.ids)]
+
+
+class LiveEvidence:
+    """The run directory while the run goes, so that a crash leaves what was recorded.
+
+    ``trace.csv`` is written row by row as the simulator advances (flushed every step; the
+    same rows :func:`write_trace` writes at the end) and ``summary.json`` says
+    ``"complete": false`` with the steps so far (rewritten atomically every
+    ``summary_every`` steps). :func:`write_run` at the end replaces both. A run directory
+    whose summary says incomplete was cut short: its trace is readable up to the crash.
+
+    Parameters
+    ----------
+    recorder : sim.record.Recorder
+        The simulator's recorder; its ``on_step`` hook is set to this writer.
+    out : Path
+        The run directory.
+    """
+
+    def __init__(self, recorder, out: Path, *, summary_every: int = 5) -> None:
+        self.recorder, self.out, self.summary_every = recorder, Path(out), summary_every
+        self.out.mkdir(parents=True, exist_ok=True)
+        self._fh = (self.out / "trace.csv").open("w", newline="")
+        self._csv = csv.writer(self._fh)
+        self._csv.writerow(TRACE_COLUMNS)
+        self._fh.flush()
+        self._summary(0)
+        recorder.on_step = self.step
+
+    def step(self, k: int) -> None:
+        """Append step k's rows (called by the recorder once step k is integrated)."""
+        rec = self.recorder
+        ref = rec.com_ref[min(k, len(rec.com_ref) - 1)]
+        self._csv.writerows(_trace_rows(rec.fleet, k, rec.positions[k], rec.velocities[k],
+                                        rec.forces[k].mean(axis=0), ref))
+        self._fh.flush()
+        if (k + 1) % self.summary_every == 0:
+            self._summary(k + 1)
+
+    def _summary(self, steps: int) -> None:
+        rec = self.recorder
+        fleet = rec.fleet
+        partial = {"scenario": rec.scenario.name, "scheme": fleet.controller.scheme,
+                   "robots": list(fleet.ids), "ts_s": fleet.controller.ts_s, "steps": steps,
+                   "complete": False, "trace": "trace.csv", "late_commands": rec.late_commands}
+        tmp = self.out / "summary.json.part"
+        tmp.write_text(json.dumps(partial, indent=2) + "\n")
+        os.replace(tmp, self.out / "summary.json")
+
+    def close(self) -> None:
+        """Stop writing (before :func:`write_run` replaces the files)."""
+        self.recorder.on_step = None
+        self._fh.close()
 
 
 def _fmt(values) -> list[str]:

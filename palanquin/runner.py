@@ -61,7 +61,7 @@ def run(
         for k in range(steps):
             hub.set_step(k)
             world.publish_frame()
-            frames = [a.latest_pose() for a in agents]
+            frames = [a.next_frame() for a in agents]
             drive_lockstep([a.step(f) for a, f in zip(agents, frames, strict=True) if f is not None])
             world.advance()
             if tap is not None:

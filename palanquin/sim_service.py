@@ -22,7 +22,7 @@ from contract.config.loader import ConfigError
 from contract.config.scenario import ScenarioConfig
 from contract.messages import PoseFrame
 from localization.calibration import Intrinsics, write_floor, write_intrinsics
-from palanquin.evidence import write_run
+from palanquin.evidence import LiveEvidence, write_run
 from palanquin.inloop import RenderedLocalization
 from sim.peer import CAMERA, SimNode, rest_figures, start_rest
 from sim.rest import RestEmulation, SimulatedRobotLink
@@ -143,6 +143,7 @@ def _serve(scenario, bus, lockstep, duration_s, out, start_timeout_s, stop, want
     log.info("all %d agents present; running %s for %.1f s (%s%s%s)", fleet.n, scenario.name, duration_s,
              "lockstep" if lockstep else "real time", ", camera -> localize" if render else "",
              ", REST drivers" if links else "")
+    live = LiveEvidence(node.recorder, out)  # trace.csv as it goes, summary.json incomplete till the end
     steps = int(round(duration_s / fleet.controller.ts_s))
     ts = fleet.controller.ts_s
     timeout = fleet.network.lockstep_timeout_s
@@ -179,6 +180,7 @@ def _serve(scenario, bus, lockstep, duration_s, out, start_timeout_s, stop, want
             node.advance()
     rest = rest_figures(apis)  # at the end of the last step, before the drivers are stopped
     result = node.result(time.perf_counter() - t_wall)
+    live.close()
     summary = write_run(result, out)
     if render is not None or apis:
         summary["in_loop"] = {"localization": render is not None, "driver": bool(apis),

@@ -3,8 +3,11 @@
 Per step k the :class:`SimNode` publishes the mission path, the pose frame k (ground truth
 as a perfect camera and odometry would report it) and, with a plate, the plate's ground
 truth; it collects every robot's command of step k from ``robot/<id>/cmd`` and advances
-the physics by one T_s. A robot whose command did not arrive keeps its previous one (as a
-real robot keeps driving until its own watchdog) and that is counted.
+the physics by one T_s. A robot whose command did not arrive keeps its previous one until the
+drive watchdog of the real Robotino would stop it (``robot.drive_watchdog_s``, 200 ms after
+the last command: at T_s = 0.2 s the very next step), then it is driven to zero velocity; both
+are counted. A command is taken only from its own robot's key, for this step and within the
+robot's limits; anything else is dropped and counted by reason (:meth:`Bus.reject`).
 
 The same node runs in the in-process runner (on the lockstep MemoryBus) and in
 ``palanquin sim`` (on Zenoh), lockstep or in real time.
@@ -33,10 +36,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from contract import keys
-from contract.bus import Bus
+from contract.bus import Bus, Received
+from contract.config.fleet import RobotModelConfig
 from contract.config.scenario import ScenarioConfig
 from contract.messages import Command, CommandMode, Map, PlateTruth, PoseFrame, Reference, Scan, Telemetry
 from contract.messages import Path as PathMsg
+from contract.wire import Reason
 from sim.record import Recorder, RunResult
 from sim.simulator import Simulator
 
@@ -116,6 +121,9 @@ class SimNode:
         self.mission = np.asarray(scenario.reference.mission_m, dtype=float)
         self.pending: dict[int, Command] = {}
         self.held = [Command(i, -1, CommandMode.VELOCITY, np.zeros(2), np.zeros(2)) for i in range(self.n)]
+        self._robot_of_key = {keys.cmd(name, rid): i for i, rid in enumerate(fleet.ids)}
+        self.fresh_k = [-1] * self.n  # the step of each robot's last command that arrived in time
+        self.watchdog_stops = 0  # robot-steps stopped by the drive watchdog (no command for too long)
         self.recorder = Recorder(scenario, self.sim.positions, self.sim.velocities)
         if any(not 0 <= i < self.n for i in self.links):
             raise ValueError(f"links: robot indices must be in [0, {self.n}), got {sorted(self.links)}")
@@ -159,13 +167,35 @@ class SimNode:
     def commands_in(self) -> bool:
         """Take arrived commands of this step; True once every robot's is there."""
         for r in self.commands.take():
-            cmd = r.msg
-            if isinstance(cmd, Command) and cmd.k == self.sim.k and 0 <= cmd.robot < self.n:
+            cmd = self._admit_command(r)
+            if cmd is not None:
                 self.pending[cmd.robot] = cmd
         for r in self.telemetry.take():
             if isinstance(r.msg, Telemetry):
                 self.recorder.telemetry_in(r.msg)
         return len(self.pending) == self.n
+
+    def _admit_command(self, r: Received) -> Command | None:
+        """The command if it may drive a robot this step; else None, counted by reason.
+
+        From robot i's key only a Command naming robot i (BAD_HEADER otherwise), within the
+        robot's force and velocity limits (OUT_OF_RANGE: an agent's QP never exceeds them, so
+        such a command is not an agent's), and for a step near this one (OUT_OF_WINDOW). A
+        command of an earlier step that arrives late is not an error: it is just not used.
+        """
+        cmd = r.msg
+        i = self._robot_of_key.get(r.key)
+        if not isinstance(cmd, Command) or i is None or cmd.robot != i:
+            self.bus.reject(Reason.BAD_HEADER)
+            return None
+        if not within_limits(cmd, self.fleet.robot):
+            self.bus.reject(Reason.OUT_OF_RANGE)
+            return None
+        if cmd.k != self.sim.k:
+            if not self.sim.k - self.fleet.network.step_window <= cmd.k < self.sim.k:
+                self.bus.reject(Reason.OUT_OF_WINDOW)
+            return None
+        return cmd
 
     def _navigation_in(self) -> None:
         """Record what the navigator sent: this step's reference, new paths and maps."""
@@ -190,9 +220,18 @@ class SimNode:
                 cmds.append(Command(i, self.sim.k, CommandMode.VELOCITY, np.zeros(2), link.command_world()))
                 continue
             cmd = self.pending.get(i)
-            if cmd is None:
+            if cmd is not None:
+                self.fresh_k[i] = self.sim.k
+            else:
                 self.recorder.late_commands += 1
                 cmd = self.held[i]
+                # The Robotino's drive watchdog: the last command is applied until
+                # drive_watchdog_s after it came (it came for step fresh_k), then velocity 0.
+                silent_s = (self.sim.k - self.fresh_k[i]) * self.fleet.controller.ts_s
+                if silent_s >= self.fleet.robot.drive_watchdog_s:
+                    if cmd.mode != CommandMode.VELOCITY or np.any(cmd.velocity != 0.0):
+                        self.watchdog_stops += 1
+                    cmd = Command(i, self.sim.k, CommandMode.VELOCITY, np.zeros(2), np.zeros(2))
             self.held[i] = cmd
             cmds.append(cmd)
         if len({c.mode for c in cmds}) > 1:
@@ -212,12 +251,21 @@ class SimNode:
 
     def result(self, wall_time_s: float) -> RunResult:
         self.commands_in()  # the last step's telemetry
+        self.recorder.watchdog_stops = self.watchdog_stops
+        self.recorder.rejected = {r.name: c for r, c in sorted(self.bus.stats.rejected.items())}
         return self.recorder.result(wall_time_s)
 
     def close(self) -> None:
         self.token.undeclare()
         for sub in (self.commands, self.telemetry, self.references, self.paths, self.maps):
             sub.close()
+
+
+def within_limits(cmd: Command, robot: RobotModelConfig, rel_tol: float = 1e-3) -> bool:
+    """Whether a command's force and velocity are inside the robot's |u|_inf <= u_max and
+    |v|_inf <= v_max (with the QP solver's relative tolerance ``rel_tol``)."""
+    return bool(np.abs(cmd.force).max() <= robot.u_max_n * (1.0 + rel_tol)
+                and np.abs(cmd.velocity).max() <= robot.v_max_m_s * (1.0 + rel_tol))
 
 
 # -- the emulated Robotino REST APIs in front of the simulated robots ------------------------

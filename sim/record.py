@@ -7,6 +7,7 @@ writer turns a :class:`RunResult` into summary.json, trace.csv and pictures.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -33,6 +34,8 @@ class RunResult:
     solve_time_s: np.ndarray  # (K, N) every robot's QP time in each step (NaN: no telemetry)
     fallback: np.ndarray  # (K, N) bool: the step's last solve failed and the candidate was used
     late_commands: int = 0  # robot-steps whose command did not arrive in time (previous one held)
+    watchdog_stops: int = 0  # ... of which the drive watchdog stopped a still-moving command
+    rejected: dict[str, int] = field(default_factory=dict)  # the simulator's dropped inputs by reason
     plate_traces: list[PlateTrace] = field(default_factory=list)
     events: list = field(default_factory=list)
     plate: dict | None = None  # PlateStats.summary(...) when the scenario has a plate
@@ -80,6 +83,9 @@ class Recorder:
         self.fallback: set[tuple[int, int]] = set()
         self.telemetry: dict[int, Telemetry] = {}
         self.late_commands = 0
+        self.watchdog_stops = 0
+        self.rejected: dict[str, int] = {}
+        self.on_step: Callable[[int], None] | None = None  # called after each step with its k
         self.plate_traces: list[PlateTrace] = []
         self.events: list = []
         self.plate_stats = PlateStats()
@@ -125,6 +131,8 @@ class Recorder:
             self.plate_traces.append(record.plate)
             self.plate_stats.update(record.plate)
         self.events.extend(record.events)
+        if self.on_step is not None:
+            self.on_step(len(self.forces) - 1)
 
     def result(self, wall_time_s: float) -> RunResult:
         k_steps, n = len(self.forces), self.fleet.n
@@ -156,6 +164,8 @@ class Recorder:
             solve_time_s=solve,
             fallback=fallback,
             late_commands=self.late_commands,
+            watchdog_stops=self.watchdog_stops,
+            rejected=dict(self.rejected),
             plate_traces=self.plate_traces,
             events=self.events,
             plate=plate,

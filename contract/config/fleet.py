@@ -44,6 +44,7 @@ class RobotModelConfig:
     u_max_n: float = 10.0  # |u|_inf; 0.5 m/s^2 at 20 kg, near the firmware's 0.4 m/s^2
     du_max_n: float = 2.0  # |Δu|_inf per T_s; keeps jerk low so the plate does not slip
     v_max_m_s: float = 0.5  # |v|_inf; well inside the 0.8 m/s firmware limit
+    drive_watchdog_s: float = 0.2  # the drive stops when no command came for this long (restapid)
 
 
 @dataclass(frozen=True)
@@ -273,6 +274,7 @@ def _parse_robot_model(s: Section) -> RobotModelConfig:
         u_max_n=s.number("u_max_n", d.u_max_n, gt=0.0),
         du_max_n=s.number("du_max_n", d.du_max_n, gt=0.0),
         v_max_m_s=s.number("v_max_m_s", d.v_max_m_s, gt=0.0),
+        drive_watchdog_s=s.number("drive_watchdog_s", d.drive_watchdog_s, gt=0.0, le=10.0),
     )
     s.done()
     return cfg

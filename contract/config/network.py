@@ -31,6 +31,9 @@ class NetworkConfig:
     drop_wait_s: float = 0.01  # a full Zenoh tx queue waits this long before dropping (DROP
     #   control): Zenoh's 1 ms default lost bursts of a step's messages on a busy 2-core host
     tx_queue_batches: int = 16  # Zenoh tx queue size per priority (its default 2, maximum 16)
+    step_window: int = 10  # [steps] accept neighbours' data only this close to our own step k;
+    #   a pose frame k further from where the clock says it should be starts a new source epoch
+    #   only once the next frame confirms it (agent/inputs.py)
 
 
 def parse_network(s: Section) -> NetworkConfig:
@@ -48,6 +51,7 @@ def parse_network(s: Section) -> NetworkConfig:
         queue_depth=s.integer("queue_depth", d.queue_depth, ge=1, le=65536),
         drop_wait_s=s.number("drop_wait_s", d.drop_wait_s, ge=0.0, le=0.1),
         tx_queue_batches=s.integer("tx_queue_batches", d.tx_queue_batches, ge=1, le=16),
+        step_window=s.integer("step_window", d.step_window, ge=1, le=10000),
     )
     if cfg.namespace and not _NAMESPACE.match(cfg.namespace):
         raise s.error("namespace", "must be '/'-separated chunks of 1-32 letters, digits, '_' or '-'")

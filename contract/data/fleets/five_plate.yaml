@@ -7,6 +7,7 @@ robot:
   u_max_n: 10.0            # 0.5 m/s^2 at 20 kg, near the firmware's 0.4 m/s^2
   du_max_n: 2.0            # per T_s; low jerk so a carried plate does not slip
   v_max_m_s: 0.5           # well inside the firmware's 0.8 m/s
+  drive_watchdog_s: 0.2    # restapid stops the drive 200 ms after the last command
 robots:                    # counter-clockwise from the top left, as in the paper's Figure 6
   - {id: r1, marker: 1, offset: [-0.8, 0.5]}
   - {id: r2, marker: 2, offset: [-0.8, -0.5]}
@@ -38,3 +39,5 @@ controller:
     force_max_n: 8.0       # [N] |d|_inf bound, < u_max: a wrong estimate still leaves force to stop
     velocity_walk_m_s: 0.02    # [m/s per T_s] IDMPC: random walk of the velocity loop's offset
     velocity_max_m_s: 0.2      # [m/s] IDMPC: |δ|_inf bound, < v_max
+network:
+  step_window: 10          # [steps] neighbours' plans, iterates, references within 2 s of our k
