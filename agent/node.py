@@ -521,6 +521,7 @@ class AgentNode:
                 neighbours_missing=missing,
                 rss_bytes=_rss_bytes(),
                 stopped=self._stopped,
+                rejected=self.bus.stats.by_reason(),
             ),
         )
         if self.lockstep:

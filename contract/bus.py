@@ -55,6 +55,10 @@ class BusStats:
     overflow: int = 0  # samples pushed out of a full queue before anyone took them
     lost: int = 0  # MemoryBus: messages this participant sent that a loss fault removed
 
+    def by_reason(self) -> tuple[int, ...]:
+        """``rejected`` as Telemetry carries it: one count per Reason, in Reason order."""
+        return tuple(int(self.rejected.get(r, 0)) for r in Reason)
+
     @property
     def dropped(self) -> int:
         """Received messages we could not use: rejected by the decoder or pushed out of a queue."""

@@ -122,6 +122,9 @@ class Bumper:
     pressed: bool
 
 
+TELEMETRY_REASONS = 14  # Telemetry.rejected: one count per contract.wire.Reason (1..14)
+
+
 @dataclass(frozen=True)
 class Telemetry:
     """One service's figures after step k (robot = -1 for a service that is not a robot's).
@@ -144,6 +147,11 @@ class Telemetry:
     neighbours_missing: int = 0  # neighbours whose liveliness token is absent now
     rss_bytes: int = 0  # resident memory of the process
     stopped: bool = False  # True while the robot is held at zero command
+    rejected: tuple[int, ...] = ()  # dropped inputs by contract.wire.Reason: [r - 1] counts reason r
+
+    def __post_init__(self) -> None:  # one count per reason, zeros for the ones not given
+        given = tuple(self.rejected)
+        object.__setattr__(self, "rejected", given + (0,) * max(0, TELEMETRY_REASONS - len(given)))
 
 
 @dataclass(frozen=True)

@@ -55,6 +55,7 @@ from contract.messages import (
     Probe,
     Reference,
     Scan,
+    TELEMETRY_REASONS,
     Telemetry,
 )
 
@@ -62,7 +63,7 @@ if TYPE_CHECKING:
     from contract.config.fleet import FleetConfig
 
 MAGIC = b"PLQN"
-VERSION = 1
+VERSION = 2  # 2: Telemetry carries the rejected inputs by reason (F = 27)
 HEADER = struct.Struct("<4sBBH32siiqQdII")
 HEADER_SIZE = HEADER.size  # 80
 _CRC_AT = HEADER_SIZE - 4
@@ -97,6 +98,9 @@ TELEMETRY_INTS = (
 TELEMETRY_SIGNED = frozenset({"solver_status"})  # PIQP statuses are negative on failure
 TELEMETRY_BOOLS = ("stopped",)
 TELEMETRY_FIELDS = TELEMETRY_FLOATS + TELEMETRY_INTS + TELEMETRY_BOOLS
+# Then the service's dropped inputs by reason, cumulative: one whole number per Reason 1..14,
+# in Reason order (Telemetry.rejected). New reasons need a new format version.
+TELEMETRY_COUNT = len(TELEMETRY_FIELDS) + TELEMETRY_REASONS  # F = 27
 
 
 class MsgType(IntEnum):
@@ -293,7 +297,13 @@ def _payload(msg: Message) -> tuple[MsgType, int, int, int, bytes]:
                 raise ValueError(f"{f}: must be a whole number in [{low:.0f}, 2**53), got {v!r}")
             values.append(float(v))
         values += [float(bool(getattr(msg, f))) for f in TELEMETRY_BOOLS]
-        return MsgType.TELEMETRY, msg.robot, 0, msg.k, _counts(len(TELEMETRY_FIELDS)) + _floats(values)
+        rejected = tuple(msg.rejected)
+        if len(rejected) > TELEMETRY_REASONS or any(
+            isinstance(v, bool) or int(v) != v or not 0 <= v < _INT_F64_MAX for v in rejected
+        ):
+            raise ValueError(f"rejected: at most {TELEMETRY_REASONS} whole numbers >= 0, got {rejected!r}")
+        values += [float(v) for v in rejected] + [0.0] * (TELEMETRY_REASONS - len(rejected))
+        return MsgType.TELEMETRY, msg.robot, 0, msg.k, _counts(TELEMETRY_COUNT) + _floats(values)
     if isinstance(msg, Path):
         m = _rows(msg.waypoints_m, "waypoints_m", 2)
         if not 1 <= m <= MAX_PATH_POINTS:
@@ -639,12 +649,13 @@ class Decoder:
         robot = self._robot(hdr, optional=True)
         p = _Payload(buf, 1)
         (f,) = p.counts
-        if f != len(TELEMETRY_FIELDS):
-            raise _Reject(Reason.BAD_SIZE, f"telemetry of {f} fields, format has {len(TELEMETRY_FIELDS)}")
+        if f != TELEMETRY_COUNT:
+            raise _Reject(Reason.BAD_SIZE, f"telemetry of {f} fields, format has {TELEMETRY_COUNT}")
         p.expect_floats(f)
         values: dict[str, object] = {name: p.scalar() for name in TELEMETRY_FLOATS}
         values.update({name: p.whole(name, name in TELEMETRY_SIGNED) for name in TELEMETRY_INTS})
         values.update({name: bool(p.bools(1, name)[0]) for name in TELEMETRY_BOOLS})
+        values["rejected"] = tuple(p.whole("rejected") for _ in range(TELEMETRY_REASONS))
         return Telemetry(robot, hdr.k, **values)  # type: ignore[arg-type]
 
     def _path(self, hdr: _Header, buf: bytes) -> Path:

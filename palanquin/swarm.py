@@ -287,6 +287,7 @@ class Supervisor:
 class _Incarnation:
     last_seq: int = -1
     counters: dict[str, int] = field(default_factory=dict)
+    rejected: list[int] = field(default_factory=list)  # cumulative, by contract.wire.Reason
 
 
 class TelemetryLog:
@@ -334,10 +335,45 @@ class TelemetryLog:
         life.last_seq = max(life.last_seq, seq)
         for name in self.COUNTERS:
             life.counters[name] = max(life.counters.get(name, 0), int(getattr(msg, name)))
+        got = [int(v) for v in msg.rejected]
+        life.rejected = [max(a, b) for a, b in zip(life.rejected or [0] * len(got), got, strict=True)]
 
     def total(self, counter: str) -> int:
         """Sum over robots and agent incarnations of a cumulative counter."""
         return sum(life.counters.get(counter, 0) for lives in self._lives for life in lives)
+
+    def rejected(self) -> dict[str, int]:
+        """Every agent's dropped inputs by reason (name), summed over robots and incarnations."""
+        from contract.wire import Reason
+
+        total = [0] * len(Reason)
+        for lives in self._lives:
+            for life in lives:
+                for j, v in enumerate(life.rejected[: len(total)]):
+                    total[j] += v
+        return {r.name: total[r - 1] for r in Reason if total[r - 1]}
+
+    def outages(self, min_steps: int = 3) -> list[dict]:
+        """Stretches of at least ``min_steps`` steps in which a robot was held (``stopped``) or
+        sent no telemetry at all (its agent dead or stalled), between its first and last report."""
+        out = []
+        for i, rid in enumerate(self.ids):
+            ks = sorted(k for k, v in self._latency_s.items() if i in v)
+            if not ks:
+                continue
+            seen = set(ks)
+            running = seen - self._stopped_k[i]
+            start = None
+            for k in range(ks[0], ks[-1] + 2):
+                if k not in running and k <= ks[-1]:
+                    start = k if start is None else start
+                elif start is not None:
+                    if k - start >= min_steps:
+                        silent = sum(1 for j in range(start, k) if j not in seen)
+                        out.append({"robot": rid, "from_k": start, "to_k": k - 1, "steps": k - start,
+                                    "silent_steps": silent})
+                    start = None
+        return out
 
     def critical_path_s(self) -> np.ndarray:
         """(K_seen,) per step with telemetry, in k order: max over robots of step_latency_s [s]."""
@@ -366,6 +402,8 @@ class TelemetryLog:
             "dropped_messages": self.total("dropped_messages"),
             "candidates_used": self.total("candidates_used"),
             "stopped_steps": sum(len(s) for s in self._stopped_k),
+            "outages": self.outages(),
+            "rejected_by_agents": self.rejected(),
             "telemetry": {
                 "messages": self.messages,
                 "steps": int(crit_ms.size),
@@ -725,6 +763,7 @@ def _run(
         raise SwarmError("no_summary", f"the sim exited 0 but wrote no {summary_path}")
     summary = json.loads(summary_path.read_text())
     summary.update(telemetry.figures())
+    summary.setdefault("rejected", {})["agents"] = summary.pop("rejected_by_agents")
     summary["swarm"] = {
         "mode": "lockstep" if plan.lockstep else "realtime",
         "out": str(plan.out),

@@ -45,6 +45,7 @@ from contract import keys
 from contract.bus import Bus, Subscription, Token
 from contract.config.driver import DriverConfig
 from contract.messages import Bumper, Command, Odometry, PoseFrame, Scan, Telemetry
+from contract.wire import Reason
 from robotino_driver.driver import DriveLimits, Driver, HeadingEstimator, Stop
 from robotino_driver.rest import NOT_FITTED, RobotinoRest
 
@@ -408,6 +409,13 @@ class DriverService:
             "poll_http": self.poll_rest.stats.as_dict(),
         }
 
+    def _rejected_by_reason(self, c: dict) -> tuple[int, ...]:
+        """The bus's rejected counts by reason, plus the decoded commands and poses that were
+        not for this driver (another type or another robot on its key: BAD_HEADER)."""
+        counts = list(self.bus.stats.by_reason())
+        counts[Reason.BAD_HEADER - 1] += c["commands_rejected"] + c["poses_rejected"]
+        return tuple(counts)
+
     def _publish_telemetry(self) -> None:
         st = self.status()
         c, dh, ph = st["counters"], st["drive_http"], st["poll_http"]
@@ -420,5 +428,6 @@ class DriverService:
             dropped_messages=c["commands_rejected"] + c["poses_rejected"] + st["bus_dropped"]
             + dh["malformed"] + ph["malformed"],
             stopped=st["stop"] != Stop.NONE.value,
+            rejected=self._rejected_by_reason(c),
         ))
         self._publish_json(status_key(self.fleet, self.robot_id), st)

@@ -129,6 +129,7 @@ def telemetries(draw: st.DrawFn) -> Telemetry:
         neighbours_missing=draw(whole),
         rss_bytes=draw(whole),
         stopped=draw(st.booleans()),
+        rejected=tuple(draw(st.lists(whole, max_size=14))),
     )
 
 
@@ -245,7 +246,7 @@ DOC_HEADER = struct.Struct("<4sBBH32siiqQdII")
 def doc_decode(data: bytes) -> dict:
     """Header fields and, for plans and commands, the arrays: what an outside client would do."""
     magic, ver, mtype, flags, fleet, robot, it, k, seq, t_s, plen, crc = DOC_HEADER.unpack_from(data)
-    assert magic == b"PLQN" and ver == 1 and flags == 0 and plen == len(data) - 80
+    assert magic == b"PLQN" and ver == 2 and flags == 0 and plen == len(data) - 80
     assert crc == zlib.crc32(data[:76] + data[80:])
     out = {
         "type": mtype,

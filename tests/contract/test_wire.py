@@ -71,7 +71,7 @@ def test_the_documented_example_checks_by_hand() -> None:
     # The worked example in the docs, field by field with struct and zlib only.
     _, data = _doc_example()
     assert len(data) == HEADER_SIZE + 8 + 32
-    assert data[:4] == b"PLQN" and data[4] == 1 and data[5] == int(MsgType.COMMAND)
+    assert data[:4] == b"PLQN" and data[4] == 2 and data[5] == int(MsgType.COMMAND)
     assert data[8:40] == b"five" + b"\0" * 28
     assert struct.unpack_from("<iiqQd", data, 40) == (1, 0, 42, 7, 1700000000.25)
     assert struct.unpack_from("<II", data, 72)[0] == 40

@@ -10,12 +10,23 @@ from __future__ import annotations
 import struct
 
 import numpy as np
+import pytest
 from contract_helpers import ALL_MESSAGES, FLEET, HEADERS, H, N, reseal
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from contract.messages import Iterate, Plan, PlateTruth, PoseFrame
-from contract.wire import HEADER_SIZE, MAGIC, Decoder, Envelope, Reason, Rejected, encode
+from contract.messages import Iterate, Plan, PlateTruth, PoseFrame, Telemetry
+from contract.wire import (
+    HEADER_SIZE,
+    MAGIC,
+    TELEMETRY_COUNT,
+    VERSION,
+    Decoder,
+    Envelope,
+    Reason,
+    Rejected,
+    encode,
+)
 
 DECODER = Decoder(FLEET, N, H)
 FUZZ = settings(max_examples=400, deadline=None)
@@ -49,13 +60,15 @@ def test_random_bytes_are_rejected_without_raising(data: bytes) -> None:
 
 _MTYPES = st.one_of(st.integers(1, 13), st.integers(0, 255))
 _ROBOTS = st.one_of(st.integers(-1, N), st.integers(-(2**31), 2**31 - 1))
-_COUNTS = st.lists(st.one_of(st.sampled_from([0, 1, 2, 3, N, H, 13]), st.integers(0, 2**32 - 1)), max_size=4)
+_SIZES = st.sampled_from([0, 1, 2, 3, N, H, 13, TELEMETRY_COUNT])
+_COUNTS = st.lists(st.one_of(_SIZES, st.integers(0, 2**32 - 1)), max_size=4)
 
 
 @FUZZ
 @given(_MTYPES, _ROBOTS, _COUNTS, st.binary(max_size=300))
 def test_random_payloads_behind_a_sealed_header_never_raise(mtype, robot, counts, tail) -> None:
-    head = struct.pack("<4sBBH32siiqQdII", MAGIC, 1, mtype, 0, FLEET.encode(), robot, 0, 3, 0, 0.0, 0, 0)
+    head = struct.pack("<4sBBH32siiqQdII", MAGIC, VERSION, mtype, 0, FLEET.encode(), robot, 0, 3, 0, 0.0,
+                       0, 0)
     payload = struct.pack(f"<{len(counts)}I", *counts) + tail
     assert_valid_or_rejected(reseal(head + payload))
 
@@ -120,10 +133,20 @@ def test_a_nan_in_a_plan_is_rejected_as_not_finite() -> None:
     assert isinstance(got, Rejected) and got.reason == Reason.NOT_FINITE
 
 
-def test_a_future_format_version_is_rejected_as_such() -> None:
+@pytest.mark.parametrize("version", [VERSION - 1, VERSION + 1])
+def test_an_older_or_future_format_version_is_rejected_as_such(version: int) -> None:
     wire = bytearray(
         encode(Plan(0, 1, np.zeros((H + 1, 4)), np.zeros((H, 2))), fleet=FLEET, seq=0, send_time_s=0)
     )
-    wire[4] = 2
+    wire[4] = version
     got = DECODER.decode(reseal(bytes(wire)))
     assert isinstance(got, Rejected) and got.reason == Reason.BAD_VERSION
+
+
+def test_a_version_1_telemetry_of_13_fields_is_rejected_by_its_size() -> None:
+    # What a reader of version 1 sent: F = 13 (no rejected counts). Relabelled as version 2 it
+    # still cannot pass for a version-2 Telemetry.
+    wire = bytearray(encode(Telemetry(0, 1), fleet=FLEET, seq=0, send_time_s=0))
+    wire[HEADER_SIZE : HEADER_SIZE + 4] = (13).to_bytes(4, "little")
+    got = DECODER.decode(reseal(bytes(wire[: HEADER_SIZE + 8 + 8 * 13])))
+    assert isinstance(got, Rejected) and got.reason == Reason.BAD_SIZE

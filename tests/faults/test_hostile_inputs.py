@@ -340,3 +340,25 @@ def test_a_robot_whose_agent_is_gone_is_stopped_by_the_drive_watchdog_not_driven
         assert np.abs(lab.world.sim.velocities).max() <= fleet.robot.v_max_m_s
     finally:
         lab.close()
+
+
+def test_the_swarm_reports_outages_and_every_agents_rejected_inputs_by_reason():
+    from contract.messages import Telemetry
+    from palanquin.swarm import TelemetryLog
+
+    log = TelemetryLog(["r1", "r2"])
+    by_reason = [0] * len(Reason)
+    for k in range(30):
+        for i in (0, 1):
+            if i == 1 and 10 <= k < 16:  # r2 silent (stalled) for 6 steps
+                continue
+            stopped = i == 0 and 11 <= k < 17  # r1 held meanwhile
+            if i == 0 and k == 20:
+                by_reason[Reason.OUT_OF_WINDOW - 1] = 2
+            log.add(Telemetry(i, k, stopped=stopped, rejected=tuple(by_reason) if i == 0 else ()), k)
+    # r2 restarted: its counters (and sequence numbers) from 0 again
+    log.add(Telemetry(1, 30, rejected=(0,) * (Reason.NOT_SOURCE - 1) + (3,)), 0)
+    out = {(o["robot"], o["from_k"], o["to_k"], o["silent_steps"]) for o in log.outages()}
+    assert out == {("r1", 11, 16, 0), ("r2", 10, 15, 6)}
+    assert log.rejected() == {"OUT_OF_WINDOW": 2, "NOT_SOURCE": 3}
+    assert log.figures()["rejected_by_agents"] == log.rejected()
