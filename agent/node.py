@@ -82,7 +82,8 @@ class Counters:
     stopped_steps: int = 0
     fallbacks: int = 0
     epochs: int = 0  # pose-source restarts (or jumps) followed
-    unsafe_commands: int = 0  # commands replaced by a stop: not finite or beyond the limits
+    unsafe_commands: int = 0  # commands replaced by a stop: not finite
+    saturated_commands: int = 0  # commands saturated at the force / velocity limits
 
 
 class AgentNode:
@@ -206,16 +207,23 @@ class AgentNode:
         return True
 
     def _safe(self, cmd: Command) -> Command:
-        """The command if it is finite and within the robot's limits, else a stop (counted)."""
+        """The command as the robot may take it: a non-finite one becomes a stop (and the
+        controllers restart from the measured state next step), a finite one is saturated at
+        |u|_inf <= u_max and |v|_inf <= v_max (the velocity of a force command, the plan's mean
+        over the next period, can exceed v_max by the solver's tolerance or from a measured
+        velocity above it). Both are counted."""
         rc = self.fleet.robot
-        vals = np.concatenate([cmd.force, cmd.velocity])
-        if (np.all(np.isfinite(vals)) and np.abs(cmd.force).max() <= rc.u_max_n * (1 + 1e-3)
-                and np.abs(cmd.velocity).max() <= rc.v_max_m_s * (1 + 1e-3)):
+        if not (np.all(np.isfinite(cmd.force)) and np.all(np.isfinite(cmd.velocity))):
+            self.counters.unsafe_commands += 1
+            self._stopped = True
+            self.stop_reason = "unsafe command"
+            return Command(self.index, cmd.k, CommandMode.VELOCITY, np.zeros(2), np.zeros(2))
+        force = np.clip(cmd.force, -rc.u_max_n, rc.u_max_n)
+        velocity = np.clip(cmd.velocity, -rc.v_max_m_s, rc.v_max_m_s)
+        if np.array_equal(force, cmd.force) and np.array_equal(velocity, cmd.velocity):
             return cmd
-        self.counters.unsafe_commands += 1
-        self._stopped = True  # the controllers restart from the measured state next step
-        self.stop_reason = "unsafe command"
-        return Command(self.index, cmd.k, CommandMode.VELOCITY, np.zeros(2), np.zeros(2))
+        self.counters.saturated_commands += 1
+        return Command(cmd.robot, cmd.k, cmd.mode, force, velocity)
 
     def _take_path(self) -> bool:
         """The mission (a Path from robot -1); paths planned by the navigator are not missions."""

@@ -74,13 +74,19 @@ def main(
     max_age = fleet.network.pose_max_age_s
     longest_s = 0.25 + (0.0 if lockstep else fleet.controller.ts_s)  # one wait, one step
     t_loop, rejoin_until = bus.now_s(), -1.0
+
+    def stalled_since(t_s: float) -> None:
+        """Note a stall if more time passed since ``t_s`` than one iteration can take."""
+        nonlocal rejoin_until
+        gap = bus.now_s() - t_s
+        if not lockstep and gap > longest_s + STALL_S:
+            rejoin_until = bus.now_s() + fleet.network.lease_s + REJOIN_S
+            log.warning("agent %s stalled for %.1f s: rejoining (links, then fresh pose frames)",
+                        robot_id, gap)
+
     try:
         while not stop.is_set():
-            gap = bus.now_s() - t_loop
-            if not lockstep and gap > longest_s + STALL_S:
-                rejoin_until = bus.now_s() + fleet.network.lease_s + REJOIN_S
-                log.warning("agent %s stalled for %.1f s: rejoining (links, then fresh pose frames)",
-                            robot_id, gap)
+            stalled_since(t_loop)  # during the last step
             t_loop = bus.now_s()
             notifier.watchdog()
             responder.poll()
@@ -88,6 +94,7 @@ def main(
             bus.wait([node.poses, sim, responder.subscription], until if due is None else min(until, due))
             node.flush_telemetry(bus.now_s())
             responder.poll()
+            stalled_since(t_loop)  # during the wait
             present = bool(sim.alive())
             sim_seen |= present
             if exit_with_sim and sim_seen and not present and bus.now_s() >= rejoin_until:

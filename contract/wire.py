@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from contract.messages import (
+    TELEMETRY_REASONS,
     Bumper,
     CameraImage,
     Command,
@@ -55,7 +56,6 @@ from contract.messages import (
     Probe,
     Reference,
     Scan,
-    TELEMETRY_REASONS,
     Telemetry,
 )
 

@@ -127,7 +127,7 @@ def main(
 def _serve(scenario, bus, lockstep, duration_s, out, start_timeout_s, stop, wanted, render, links,
            apis) -> int:
     fleet = scenario.fleet
-    node = SimNode(scenario, bus, render=render, links=links)
+    node = SimNode(scenario, bus, render=render, links=links, realtime=not lockstep)
     alive = bus.watch_alive(keys.alive_all(fleet.name))
     deadline = bus.now_s() + start_timeout_s
     while not wanted <= set(alive.alive()):  # the start barrier

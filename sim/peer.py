@@ -89,12 +89,15 @@ class SimNode:
         Truth frame -> camera image; published as a CameraImage *instead of* a pose frame.
     links : dict {robot index: SimulatedRobotLink}, optional
         Robots driven over their REST emulation: their velocity is the link's, not the Command's.
+    realtime : bool
+        The drive watchdog runs on the bus's wall clock (a late command still drives the robot
+        until drive_watchdog_s after it arrived); in lockstep on the simulated clock.
     """
 
     def __init__(
         self, scenario: ScenarioConfig, bus: Bus, *, clock_offset_s: float = 0.0,
         measure: Measure | None = None, render: Render | None = None,
-        links: dict[int, SimulatedRobotLink] | None = None,
+        links: dict[int, SimulatedRobotLink] | None = None, realtime: bool = False,
     ) -> None:
         if measure is not None and render is not None:
             raise ValueError("measure, render: give at most one (in-process or rendered localization)")
@@ -122,7 +125,8 @@ class SimNode:
         self.pending: dict[int, Command] = {}
         self.held = [Command(i, -1, CommandMode.VELOCITY, np.zeros(2), np.zeros(2)) for i in range(self.n)]
         self._robot_of_key = {keys.cmd(name, rid): i for i, rid in enumerate(fleet.ids)}
-        self.fresh_k = [-1] * self.n  # the step of each robot's last command that arrived in time
+        self.realtime = realtime
+        self.last_rx: list[tuple[Command, float] | None] = [None] * self.n  # newest command, its arrival [s]
         self.watchdog_stops = 0  # robot-steps stopped by the drive watchdog (no command for too long)
         self.recorder = Recorder(scenario, self.sim.positions, self.sim.velocities)
         if any(not 0 <= i < self.n for i in self.links):
@@ -168,8 +172,13 @@ class SimNode:
         """Take arrived commands of this step; True once every robot's is there."""
         for r in self.commands.take():
             cmd = self._admit_command(r)
-            if cmd is not None:
+            if cmd is None:
+                continue
+            if cmd.k == self.sim.k:
                 self.pending[cmd.robot] = cmd
+            held = self.last_rx[cmd.robot]
+            if held is None or cmd.k >= held[0].k:  # the newest a robot has got, late or not
+                self.last_rx[cmd.robot] = (cmd, r.recv_time_s if self.realtime else self.sim.t_s)
         for r in self.telemetry.take():
             if isinstance(r.msg, Telemetry):
                 self.recorder.telemetry_in(r.msg)
@@ -180,8 +189,9 @@ class SimNode:
 
         From robot i's key only a Command naming robot i (BAD_HEADER otherwise), within the
         robot's force and velocity limits (OUT_OF_RANGE: an agent's QP never exceeds them, so
-        such a command is not an agent's), and for a step near this one (OUT_OF_WINDOW). A
-        command of an earlier step that arrives late is not an error: it is just not used.
+        such a command is not an agent's), and for this step or one of the ``step_window``
+        before it (OUT_OF_WINDOW otherwise). A late command is what the robot has until its
+        drive watchdog stops it.
         """
         cmd = r.msg
         i = self._robot_of_key.get(r.key)
@@ -191,9 +201,8 @@ class SimNode:
         if not within_limits(cmd, self.fleet.robot):
             self.bus.reject(Reason.OUT_OF_RANGE)
             return None
-        if cmd.k != self.sim.k:
-            if not self.sim.k - self.fleet.network.step_window <= cmd.k < self.sim.k:
-                self.bus.reject(Reason.OUT_OF_WINDOW)
+        if not self.sim.k - self.fleet.network.step_window <= cmd.k <= self.sim.k:
+            self.bus.reject(Reason.OUT_OF_WINDOW)
             return None
         return cmd
 
@@ -220,18 +229,9 @@ class SimNode:
                 cmds.append(Command(i, self.sim.k, CommandMode.VELOCITY, np.zeros(2), link.command_world()))
                 continue
             cmd = self.pending.get(i)
-            if cmd is not None:
-                self.fresh_k[i] = self.sim.k
-            else:
+            if cmd is None:
                 self.recorder.late_commands += 1
-                cmd = self.held[i]
-                # The Robotino's drive watchdog: the last command is applied until
-                # drive_watchdog_s after it came (it came for step fresh_k), then velocity 0.
-                silent_s = (self.sim.k - self.fresh_k[i]) * self.fleet.controller.ts_s
-                if silent_s >= self.fleet.robot.drive_watchdog_s:
-                    if cmd.mode != CommandMode.VELOCITY or np.any(cmd.velocity != 0.0):
-                        self.watchdog_stops += 1
-                    cmd = Command(i, self.sim.k, CommandMode.VELOCITY, np.zeros(2), np.zeros(2))
+                cmd = self._watchdog(i)
             self.held[i] = cmd
             cmds.append(cmd)
         if len({c.mode for c in cmds}) > 1:
@@ -242,6 +242,19 @@ class SimNode:
         self.recorder.step(cmds, record, self.sim.positions, self.sim.velocities)
         self.pending.clear()
         self._update_links()
+
+    def _watchdog(self, i: int) -> Command:
+        """Robot i's command when none came for this step: the newest it got, as long as the
+        Robotino's drive watchdog would still apply it at the start of the step (it arrived
+        less than ``drive_watchdog_s`` before), else velocity 0 (the drive stops)."""
+        now = self.clock_offset_s + self.sim.t_s if self.realtime else self.sim.t_s
+        rx = self.last_rx[i]
+        if rx is not None and now - rx[1] < self.fleet.robot.drive_watchdog_s - 1e-9:
+            return rx[0]
+        last = self.held[i]
+        if last.mode != CommandMode.VELOCITY or np.any(last.velocity != 0.0):
+            self.watchdog_stops += 1
+        return Command(i, self.sim.k, CommandMode.VELOCITY, np.zeros(2), np.zeros(2))
 
     def _update_links(self) -> None:
         """Report the robots' state to their REST emulations (odometry)."""
@@ -261,9 +274,10 @@ class SimNode:
             sub.close()
 
 
-def within_limits(cmd: Command, robot: RobotModelConfig, rel_tol: float = 1e-3) -> bool:
+def within_limits(cmd: Command, robot: RobotModelConfig, rel_tol: float = 0.1) -> bool:
     """Whether a command's force and velocity are inside the robot's |u|_inf <= u_max and
-    |v|_inf <= v_max (with the QP solver's relative tolerance ``rel_tol``)."""
+    |v|_inf <= v_max, give or take ``rel_tol`` (agents saturate their commands at the limits;
+    one well beyond them is nobody's agent's)."""
     return bool(np.abs(cmd.force).max() <= robot.u_max_n * (1.0 + rel_tol)
                 and np.abs(cmd.velocity).max() <= robot.v_max_m_s * (1.0 + rel_tol))
 

@@ -219,11 +219,18 @@ def _run_script(children: Children, tmp_path: Path, scheme: str) -> list[dict]:
         t = time.monotonic()
         s.sim("sim-2", out2, duration_s=23.0)
         t_run = s.await_running(t, 30, "the formation runs on the restarted simulator")
+        # The first step each agent ran on the new source: frame 0 is held (a possible new
+        # epoch), frame 1 confirms it. Later than that would mean frames of the new source
+        # were ignored because of the old one's k.
+        first_k = max(
+            next(m.k for tt, m in s.listener.telemetry[i] if tt >= t and not m.stopped) for i in range(n)
+        )
+        assert first_k <= 3, first_k
         s.record(
             "simulator restarted (k from 0)",
             stopped_s=None,
             resumed_s=round(t_run - t, 2),
-            epochs="new source followed",
+            first_running_k=first_k,
         )
         s.run_for(1.0)
 
