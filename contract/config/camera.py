@@ -45,6 +45,9 @@ DICTIONARIES = (
     "DICT_APRILTAG_36h10", "DICT_APRILTAG_36h11",
 )
 CORNER_REFINEMENT = ("edges", "subpix", "contour", "none")
+PIXELS_MAX = 16384  # image side [px]: beyond 8K (7680 px) by a factor of two
+RENDER_PIXELS_MAX = 64_000_000  # (width s) (height s) rendered per simulated frame (~0.5 GB as float64)
+ANGLE_MAX_DEG = 360.0
 
 
 @dataclass(frozen=True)
@@ -122,15 +125,16 @@ def parse_camera(s: Section) -> CameraConfig:
 
     cfg = CameraConfig(
         dictionary=s.string("dictionary", d.dictionary, choices=DICTIONARIES),
-        marker_size_m=s.number("marker_size_m", d.marker_size_m, gt=0.0),
-        marker_height_m=s.number("marker_height_m", d.marker_height_m, ge=0.0),
+        marker_size_m=s.number("marker_size_m", d.marker_size_m, gt=0.0, le=2.0),
+        marker_height_m=s.number("marker_height_m", d.marker_height_m, ge=0.0, le=10.0),  # below the camera
         intrinsics_file=path_or_none("intrinsics_file"),
         floor_file=path_or_none("floor_file"),
-        width_px=s.integer("width_px", d.width_px, ge=16),
-        height_px=s.integer("height_px", d.height_px, ge=16),
-        fps_hz=s.number("fps_hz", d.fps_hz, gt=0.0),
+        width_px=s.integer("width_px", d.width_px, ge=16, le=PIXELS_MAX),
+        height_px=s.integer("height_px", d.height_px, ge=16, le=PIXELS_MAX),
+        fps_hz=s.number("fps_hz", d.fps_hz, gt=0.0, le=1000.0),
         min_quality=s.number("min_quality", d.min_quality, ge=0.0, le=1.0),
-        marker_yaw_offset_rad=float(np.deg2rad(s.number("marker_yaw_offset_deg", 0.0))),
+        marker_yaw_offset_rad=float(np.deg2rad(s.number("marker_yaw_offset_deg", 0.0, ge=-ANGLE_MAX_DEG,
+                                                         le=ANGLE_MAX_DEG))),
         corner_refinement=s.string("corner_refinement", d.corner_refinement, choices=CORNER_REFINEMENT),
         reference_markers=_parse_references(s),
         simulated=_parse_simulated(s.section("simulated", {})),
@@ -145,27 +149,32 @@ def _parse_simulated(s: Section) -> SimulatedCameraConfig:
     def point(name: str) -> tuple[float, float, float] | None:
         if s.raw(name, None) is None:
             return None
-        return tuple(float(v) for v in s.vector(name, length=3))  # type: ignore[return-value]
+        return tuple(float(v) for v in s.vector(name, length=3, limit=1.0e4))  # type: ignore[return-value]
 
-    dist = tuple(float(v) for v in s.vector("dist_coeffs", list(d.dist_coeffs)))
+    dist = tuple(float(v) for v in s.vector("dist_coeffs", list(d.dist_coeffs), limit=1.0e3))
     if len(dist) not in (0, 4, 5, 8, 12, 14):
         raise s.error("dist_coeffs", f"must have 0, 4, 5, 8, 12 or 14 numbers, got {len(dist)}")
     cfg = SimulatedCameraConfig(
-        width_px=s.integer("width_px", d.width_px, ge=16),
-        height_px=s.integer("height_px", d.height_px, ge=16),
+        width_px=s.integer("width_px", d.width_px, ge=16, le=PIXELS_MAX),
+        height_px=s.integer("height_px", d.height_px, ge=16, le=PIXELS_MAX),
         hfov_deg=s.number("hfov_deg", d.hfov_deg, gt=0.0, lt=170.0),
         position_m=point("position"),
         target_m=point("target"),
-        roll_deg=s.number("roll_deg", d.roll_deg),
+        roll_deg=s.number("roll_deg", d.roll_deg, ge=-ANGLE_MAX_DEG, le=ANGLE_MAX_DEG),
         dist_coeffs=dist,
-        blur_sigma_px=s.number("blur_sigma_px", d.blur_sigma_px, ge=0.0),
-        noise_sigma=s.number("noise_sigma", d.noise_sigma, ge=0.0),
-        gain=s.number("gain", d.gain, gt=0.0),
-        gradient=tuple(float(v) for v in s.vector("gradient", list(d.gradient), length=2)),  # type: ignore[arg-type]
+        blur_sigma_px=s.number("blur_sigma_px", d.blur_sigma_px, ge=0.0, le=50.0),
+        noise_sigma=s.number("noise_sigma", d.noise_sigma, ge=0.0, le=255.0),  # grey levels
+        gain=s.number("gain", d.gain, gt=0.0, le=100.0),
+        gradient=tuple(float(v) for v in s.vector("gradient", list(d.gradient), length=2,  # type: ignore[arg-type]
+                                                  limit=1.0e3)),
         vignette=s.number("vignette", d.vignette, ge=0.0, lt=1.0),
         supersample=s.integer("supersample", d.supersample, ge=1, le=8),
-        seed=s.integer("seed", d.seed, ge=0),
+        seed=s.integer("seed", d.seed, ge=0, le=2**32 - 1),
     )
+    rendered = cfg.width_px * cfg.height_px * cfg.supersample**2
+    if rendered > RENDER_PIXELS_MAX:
+        raise s.error("supersample", f"width_px x height_px x supersample^2 must be <= {RENDER_PIXELS_MAX}, "
+                      f"got {rendered}")
     if (cfg.position_m is None) != (cfg.target_m is None):
         raise s.error("position" if cfg.position_m is None else "target",
                       "position and target go together (or neither: the camera is placed over the area)")
@@ -178,16 +187,16 @@ def _parse_references(s: Section) -> tuple[ReferenceMarker, ...]:
         s.raw("reference_markers", None)
         return ()
     r = s.section("reference_markers")
-    size = r.number("size_m", 0.2, gt=0.0)
-    z = r.number("z_m", 0.0, ge=0.0)
+    size = r.number("size_m", 0.2, gt=0.0, le=2.0)
+    z = r.number("z_m", 0.0, ge=0.0, le=10.0)
     out: list[ReferenceMarker] = []
-    for m in r.sections("markers", []):
+    for m in r.sections("markers", [], max_len=1000):
         ref = ReferenceMarker(
-            id=m.integer("id", ge=0),
-            position_m=m.vector("position", length=2),
-            yaw_rad=float(np.deg2rad(m.number("yaw_deg", 0.0))),
-            size_m=m.number("size_m", size, gt=0.0),
-            z_m=m.number("z_m", z, ge=0.0),
+            id=m.integer("id", ge=0, le=999),  # the largest predefined dictionaries hold 1000 ids
+            position_m=m.vector("position", length=2, limit=1.0e4),
+            yaw_rad=float(np.deg2rad(m.number("yaw_deg", 0.0, ge=-ANGLE_MAX_DEG, le=ANGLE_MAX_DEG))),
+            size_m=m.number("size_m", size, gt=0.0, le=2.0),
+            z_m=m.number("z_m", z, ge=0.0, le=10.0),
         )
         m.done()
         if any(o.id == ref.id for o in out):

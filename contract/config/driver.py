@@ -86,17 +86,19 @@ class DriverConfig:
 
 def parse_driver(s: Section) -> DriverConfig:
     d = DriverConfig()
-    rate_hz = s.number("rate_hz", d.rate_hz, gt=0.0)
+    rate_hz = s.number("rate_hz", d.rate_hz, gt=0.0, le=1000.0)  # an HTTP request per period
     if 1.0 / rate_hz >= 0.2:
         raise s.error("rate_hz", f"must be > 5 Hz so the Robotino's 200 ms drive watchdog never fires, "
                       f"got {rate_hz:g}")
-    deadman_s = s.number("deadman_s", d.deadman_s, gt=0.0)
-    backoff_initial_s = s.number("backoff_initial_s", d.backoff_initial_s, gt=0.0)
-    backoff_max_s = s.number("backoff_max_s", d.backoff_max_s, gt=0.0)
+    deadman_s = s.number("deadman_s", d.deadman_s, gt=0.0, le=10.0)  # a robot blind for 10 s is too long
+    backoff_initial_s = s.number("backoff_initial_s", d.backoff_initial_s, gt=0.0, le=60.0)
+    backoff_max_s = s.number("backoff_max_s", d.backoff_max_s, gt=0.0, le=600.0)
     if backoff_max_s < backoff_initial_s:
         raise s.error("backoff_max_s", f"must be >= backoff_initial_s ({backoff_initial_s:g})")
     robotino = parse_url(s, "robotino", s.raw("robotino", d.robotino))
     urls_section = s.section("robotino_urls", {})
+    if len(urls_section.data) > 1000:
+        raise s.error("robotino_urls", f"at most 1000 robots, got {len(urls_section.data)}")
     urls = {str(rid): parse_url(urls_section, str(rid), urls_section.raw(rid)) for rid in urls_section.data}
     urls_section.done()
     sid = s.raw("sid", None)
@@ -105,11 +107,12 @@ def parse_driver(s: Section) -> DriverConfig:
     cfg = DriverConfig(
         rate_hz=rate_hz,
         deadman_s=deadman_s,
-        v_max_m_s=s.number("v_max_m_s", d.v_max_m_s, gt=0.0),
-        omega_max_deg_s=s.number("omega_max_deg_s", d.omega_max_deg_s, gt=0.0),
-        a_max_m_s2=s.number("a_max_m_s2", d.a_max_m_s2, gt=0.0),
-        alpha_max_deg_s2=s.number("alpha_max_deg_s2", d.alpha_max_deg_s2, gt=0.0),
-        timeout_s=s.number("timeout_s", d.timeout_s, gt=0.0),
+        # Upper bounds: an order of magnitude above the Robotino firmware's own limits.
+        v_max_m_s=s.number("v_max_m_s", d.v_max_m_s, gt=0.0, le=10.0),
+        omega_max_deg_s=s.number("omega_max_deg_s", d.omega_max_deg_s, gt=0.0, le=3600.0),
+        a_max_m_s2=s.number("a_max_m_s2", d.a_max_m_s2, gt=0.0, le=100.0),
+        alpha_max_deg_s2=s.number("alpha_max_deg_s2", d.alpha_max_deg_s2, gt=0.0, le=36000.0),
+        timeout_s=s.number("timeout_s", d.timeout_s, gt=0.0, le=60.0),
         backoff_initial_s=backoff_initial_s,
         backoff_max_s=backoff_max_s,
         robotino=robotino,
@@ -123,13 +126,14 @@ def parse_driver(s: Section) -> DriverConfig:
 
 def _parse_poll(s: Section) -> PollConfig:
     d = PollConfig()
+    top = 1000.0  # [Hz]: one HTTP request per period on the robot's PC
     cfg = PollConfig(
-        odometry_hz=s.number("odometry_hz", d.odometry_hz, ge=0.0),
-        bumper_hz=s.number("bumper_hz", d.bumper_hz, ge=0.0),
-        distances_hz=s.number("distances_hz", d.distances_hz, ge=0.0),
-        scan_hz=s.number("scan_hz", d.scan_hz, ge=0.0),
-        power_hz=s.number("power_hz", d.power_hz, ge=0.0),
-        telemetry_hz=s.number("telemetry_hz", d.telemetry_hz, ge=0.0),
+        odometry_hz=s.number("odometry_hz", d.odometry_hz, ge=0.0, le=top),
+        bumper_hz=s.number("bumper_hz", d.bumper_hz, ge=0.0, le=top),
+        distances_hz=s.number("distances_hz", d.distances_hz, ge=0.0, le=top),
+        scan_hz=s.number("scan_hz", d.scan_hz, ge=0.0, le=top),
+        power_hz=s.number("power_hz", d.power_hz, ge=0.0, le=top),
+        telemetry_hz=s.number("telemetry_hz", d.telemetry_hz, ge=0.0, le=top),
     )
     s.done()
     return cfg

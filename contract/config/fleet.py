@@ -33,6 +33,19 @@ from contract.config.recording import RecordingConfig, parse_recording
 SCHEMES = ("sdmpc", "idmpc", "central")
 _ID = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
 
+# Ranges shared by the fleet file and the command line (palanquin/commands/_common.py).
+ROBOTS_MAX = 32  # the swarm starts one agent process per robot; the paper flies 4 and 5
+TS_MIN_S, TS_MAX_S = 0.01, 10.0  # T_s [s]: a step must hold N solves and hops (~1 ms each);
+#   beyond 10 s a robot drives v_max T_s = 5 m between decisions
+HORIZON_MAX = 250  # H; with the next bound it keeps every QP small
+DENSE_QP_MAX = 1000  # 2 N H: IDMPC and the central MPC build dense (2NH)^2 Hessians and a
+#   (2(N+1)(H-1))^2 output weight; at 1000 that is < 1 s and ~130 MB per process (measured,
+#   N = 5, H = 100), while H = 5000 asked for 1.5 GiB and H = 1e8 for petabytes
+ITERATIONS_MAX = 20  # n_max: each IDMPC iteration is N solves and one exchange inside T_s
+PI_PERIODS_MAX = 1000  # velocity-loop periods per T_s (ts_s * rate_hz) the simulator integrates
+MARKER_MAX = 999  # the largest predefined ArUco dictionaries hold 1000 ids
+OFFSET_MAX_M = 100.0  # |r_i^Δ| components [m]: a formation, not a continent
+
 
 @dataclass(frozen=True)
 class RobotModelConfig:
@@ -189,16 +202,21 @@ class FleetConfig:
                 raise ConfigError("command line", "--scheme", f"must be one of {', '.join(SCHEMES)}")
             ctrl = replace(ctrl, scheme=scheme)
         if iterations is not None:
-            if iterations < 1:
-                raise ConfigError("command line", "--iterations", f"must be >= 1, got {iterations}")
+            if not 1 <= iterations <= ITERATIONS_MAX:
+                raise ConfigError("command line", "--iterations", f"must be >= 1 and <= {ITERATIONS_MAX}, "
+                                  f"got {iterations}")
             ctrl = replace(ctrl, idmpc=replace(ctrl.idmpc, iterations=iterations))
         if ts_s is not None:
-            if not ts_s > 0:
-                raise ConfigError("command line", "--ts", f"must be > 0, got {ts_s}")
+            if not TS_MIN_S <= ts_s <= TS_MAX_S:  # also false for nan
+                raise ConfigError("command line", "--ts", f"must be in [{TS_MIN_S:g}, {TS_MAX_S:g}] s, "
+                                  f"got {ts_s}")
             # The velocity loop runs a whole number of periods per T_s: keep its rate where that
             # works, else take the next faster rate that does (T_s = 0.05 s: 60 Hz for 50 Hz).
             periods = max(1, int(np.ceil(ts_s * ctrl.pi.rate_hz - 1e-9)))
             rate = ctrl.pi.rate_hz if abs(ts_s * ctrl.pi.rate_hz - periods) < 1e-9 else periods / ts_s
+            if periods > PI_PERIODS_MAX:
+                raise ConfigError("command line", "--ts", f"gives {periods} velocity-loop periods per step "
+                                  f"at {ctrl.pi.rate_hz:g} Hz, at most {PI_PERIODS_MAX}")
             ctrl = replace(ctrl, ts_s=ts_s, pi=replace(ctrl.pi, rate_hz=rate))
         return replace(self, controller=ctrl)
 
@@ -268,12 +286,13 @@ def _merged(base: dict, over: dict) -> dict:
 def _parse_robot_model(s: Section) -> RobotModelConfig:
     d = RobotModelConfig()
     cfg = RobotModelConfig(
-        mass_kg=s.number("mass_kg", d.mass_kg, gt=0.0),
-        damping_ns_per_m=s.number("damping_ns_per_m", d.damping_ns_per_m, ge=0.0),
-        diameter_m=s.number("diameter_m", d.diameter_m, gt=0.0),
-        u_max_n=s.number("u_max_n", d.u_max_n, gt=0.0),
-        du_max_n=s.number("du_max_n", d.du_max_n, gt=0.0),
-        v_max_m_s=s.number("v_max_m_s", d.v_max_m_s, gt=0.0),
+        # Upper bounds: a mobile robot, two orders of magnitude around a Robotino's values.
+        mass_kg=s.number("mass_kg", d.mass_kg, gt=0.0, le=2000.0),
+        damping_ns_per_m=s.number("damping_ns_per_m", d.damping_ns_per_m, ge=0.0, le=1.0e4),
+        diameter_m=s.number("diameter_m", d.diameter_m, gt=0.0, le=10.0),
+        u_max_n=s.number("u_max_n", d.u_max_n, gt=0.0, le=1.0e4),
+        du_max_n=s.number("du_max_n", d.du_max_n, gt=0.0, le=1.0e4),
+        v_max_m_s=s.number("v_max_m_s", d.v_max_m_s, gt=0.0, le=10.0),
         drive_watchdog_s=s.number("drive_watchdog_s", d.drive_watchdog_s, gt=0.0, le=10.0),
     )
     s.done()
@@ -281,7 +300,7 @@ def _parse_robot_model(s: Section) -> RobotModelConfig:
 
 
 def _parse_robots(section: Section) -> tuple[RobotSpec, ...]:
-    entries = section.sections("robots")
+    entries = section.sections("robots", max_len=ROBOTS_MAX)
     if len(entries) < 2:
         raise section.error("robots", f"a formation needs at least 2 robots, got {len(entries)}")
     robots = []
@@ -289,7 +308,8 @@ def _parse_robots(section: Section) -> tuple[RobotSpec, ...]:
         rid = s.string("id")
         if not _ID.match(rid):
             raise s.error("id", "must be 1-32 letters, digits, '_' or '-' (it is a key chunk)")
-        robots.append(RobotSpec(rid, s.integer("marker", ge=0), s.vector("offset", length=2)))
+        robots.append(RobotSpec(rid, s.integer("marker", ge=0, le=MARKER_MAX),
+                                s.vector("offset", length=2, limit=OFFSET_MAX_M)))
         s.done()
     ids = [r.id for r in robots]
     for i, rid in enumerate(ids):
@@ -310,15 +330,18 @@ def _parse_robots(section: Section) -> tuple[RobotSpec, ...]:
 
 def _parse_controller(s: Section, robots: tuple[RobotSpec, ...]) -> ControllerConfig:
     d = ControllerConfig()
-    ts = s.number("ts_s", d.ts_s, gt=0.0)
-    horizon = s.integer("horizon", d.horizon)
+    ts = s.number("ts_s", d.ts_s, gt=0.0, ge=TS_MIN_S, le=TS_MAX_S)
+    horizon = s.integer("horizon", d.horizon, le=HORIZON_MAX)
     if horizon < 2:
         raise s.error("horizon", f"must be >= 2 (a terminal step and one free step), got {horizon}")
+    if 2 * len(robots) * horizon > DENSE_QP_MAX:
+        raise s.error("horizon", f"2 N H must be <= {DENSE_QP_MAX} (the dense QPs of IDMPC and the central "
+                      f"MPC), got 2 x {len(robots)} x {horizon} = {2 * len(robots) * horizon}")
     scheme = s.string("scheme", d.scheme, choices=SCHEMES)
 
     sd = s.section("sdmpc", {})
     sdd = SdmpcConfig()
-    order = tuple(sd.items("order", []))
+    order = tuple(sd.items("order", [], max_len=ROBOTS_MAX))
     ids = [r.id for r in robots]
     if order and sorted(map(str, order)) != sorted(ids):
         raise sd.error("order", f"must list every robot id exactly once ({', '.join(ids)})")
@@ -337,30 +360,32 @@ def _parse_controller(s: Section, robots: tuple[RobotSpec, ...]) -> ControllerCo
     idmpc = IdmpcConfig(
         q=idm.matrix_weight("q", IdmpcConfig().q),
         r=idm.matrix_weight("r", IdmpcConfig().r),
-        iterations=idm.integer("iterations", IdmpcConfig.iterations, ge=1),
+        iterations=idm.integer("iterations", IdmpcConfig.iterations, ge=1, le=ITERATIONS_MAX),
     )
     idm.done()
 
     p = s.section("pi", {})
     pd = VelocityPiConfig()
     pi = VelocityPiConfig(
-        kp_ns_per_m=p.number("kp_ns_per_m", pd.kp_ns_per_m, gt=0.0),
-        ki_n_per_m=p.number("ki_n_per_m", pd.ki_n_per_m, ge=0.0),
-        rate_hz=p.number("rate_hz", pd.rate_hz, gt=0.0),
+        kp_ns_per_m=p.number("kp_ns_per_m", pd.kp_ns_per_m, gt=0.0, le=1.0e5),
+        ki_n_per_m=p.number("ki_n_per_m", pd.ki_n_per_m, ge=0.0, le=1.0e5),
+        rate_hz=p.number("rate_hz", pd.rate_hz, gt=0.0, le=1000.0),  # a motor loop, not a current loop
     )
     p.done()
     steps = ts * pi.rate_hz
-    if abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
-        raise s.error("pi.rate_hz", f"ts_s * rate_hz must be a whole number >= 1, got {steps:g}")
+    if abs(steps - round(steps)) > 1e-9 or round(steps) < 1 or round(steps) > PI_PERIODS_MAX:
+        raise s.error("pi.rate_hz", f"ts_s * rate_hz must be a whole number >= 1 and <= {PI_PERIODS_MAX}, "
+                      f"got {steps:g}")
 
     so = s.section("solver", {})
     sod = SolverConfig()
     solver = SolverConfig(
-        eps_abs=so.number("eps_abs", sod.eps_abs, gt=0.0),
-        eps_rel=so.number("eps_rel", sod.eps_rel, gt=0.0),
-        eps_gap_abs=so.number("eps_gap_abs", sod.eps_gap_abs, gt=0.0),
-        eps_gap_rel=so.number("eps_gap_rel", sod.eps_gap_rel, gt=0.0),
-        max_iter=so.integer("max_iter", sod.max_iter, ge=1),
+        # Tolerances above 1e-2 no longer describe a solution; 1e4 iterations take seconds.
+        eps_abs=so.number("eps_abs", sod.eps_abs, gt=0.0, le=1e-2),
+        eps_rel=so.number("eps_rel", sod.eps_rel, gt=0.0, le=1e-2),
+        eps_gap_abs=so.number("eps_gap_abs", sod.eps_gap_abs, gt=0.0, le=1e-2),
+        eps_gap_rel=so.number("eps_gap_rel", sod.eps_gap_rel, gt=0.0, le=1e-2),
+        max_iter=so.integer("max_iter", sod.max_iter, ge=1, le=10_000),
     )
     so.done()
     offset_free = _parse_offset_free(s.section("offset_free", {}))

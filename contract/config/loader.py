@@ -36,24 +36,131 @@ class ConfigError(ValueError):
         super().__init__(f"{file}: {key}: {message}" if key else f"{file}: {message}")
 
 
+# Limits of a configuration file. The built-in files are at most 3 kB, 5 levels deep and 700
+# nodes; these bounds are far above any real configuration and far below what hurts.
+MAX_FILE_BYTES = 1 << 20  # 1 MiB of YAML text
+MAX_DEPTH = 32  # nested mappings/lists; PyYAML's recursive composer overflows near 300
+MAX_NODES = 100_000  # YAML nodes after expanding aliases (a "billion laughs" bomb is ~1e9)
+MAX_ITEMS = 10_000  # entries of one list (waypoints, polygon vertices, ...) unless a getter says less
+VECTOR_LIMIT = 1.0e6  # |number| in a list of numbers unless a getter says less: beyond is a typo
+WEIGHT_MIN, WEIGHT_MAX = 1.0e-6, 1.0e6  # eigenvalues of a weight matrix (see Section.matrix_weight)
+
+
+class _LimitsExceeded(yaml.YAMLError):
+    def __init__(self, message: str, mark: Any, key: str = "") -> None:
+        super().__init__(message)
+        self.message, self.mark, self.key = message, mark, key
+
+
+class _CheckedLoader(yaml.SafeLoader):
+    """PyYAML's safe loader that refuses duplicate keys, deep nesting and alias bombs.
+
+    Every node is counted as often as aliases repeat it: an anchor's size is known once its
+    node is composed, each alias adds it again, so an exponential expansion stops at the
+    count, long before anything is built from it.
+    """
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self._depth = 0
+        self._nodes = 0
+        self._sizes: dict[str, int] = {}  # anchor -> its node's size, aliases expanded
+        self._path: list[str] = []  # keys from the top to the mapping being composed
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        event = self.peek_event()
+        if isinstance(event, yaml.AliasEvent):
+            self._count(self._sizes.get(event.anchor, 1), event)
+            return super().compose_node(parent, index)
+        self._depth += 1
+        if self._depth > MAX_DEPTH:
+            raise _LimitsExceeded(f"nested more than {MAX_DEPTH} levels deep", event.start_mark)
+        before = self._nodes
+        self._count(1, event)
+        key = index.value if isinstance(index, yaml.ScalarNode) else None  # composing a mapping's value
+        if key is not None:
+            self._path.append(key)
+        node = super().compose_node(parent, index)
+        if key is not None:
+            self._path.pop()
+        self._depth -= 1
+        if event.anchor is not None:
+            self._sizes[event.anchor] = self._nodes - before
+        return node
+
+    def _count(self, n: int, event: Any) -> None:
+        self._nodes += n
+        if self._nodes > MAX_NODES:
+            raise _LimitsExceeded(f"more than {MAX_NODES} values once aliases are expanded (an alias bomb?)",
+                                  event.start_mark)
+
+    def compose_mapping_node(self, anchor: Any) -> Any:
+        node = super().compose_mapping_node(anchor)
+        first: dict[tuple[str, str], Any] = {}
+        for key_node, _ in node.value:
+            if not isinstance(key_node, yaml.ScalarNode) or key_node.tag == "tag:yaml.org,2002:merge":
+                continue  # '<<' merges: keys given here legitimately replace merged ones
+            earlier = first.setdefault((key_node.tag, key_node.value), key_node)
+            if earlier is not key_node:
+                key = ".".join([*self._path, key_node.value])
+                raise _LimitsExceeded(f"duplicate key (first at line {earlier.start_mark.line + 1})",
+                                      key_node.start_mark, key)
+        return node
+
+
 def read_yaml(path: str | Path) -> dict:
-    """Load one YAML file whose top level is a mapping; errors are :class:`ConfigError`."""
+    """Load one YAML file whose top level is a mapping; every problem is a :class:`ConfigError`.
+
+    Refused, each with its own message: unreadable files and non-regular files, files over
+    :data:`MAX_FILE_BYTES`, binary files, text that is not UTF-8, empty files, invalid YAML,
+    duplicate keys, nesting deeper than :data:`MAX_DEPTH`, more than :data:`MAX_NODES` values
+    after alias expansion, and a top level that is not a mapping.
+    """
     path = Path(path)
+    file = str(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        if not path.is_file():
+            what = ("a directory" if path.is_dir() else "not a regular file" if path.exists()
+                    else "no such file")
+            raise ConfigError(file, "", f"cannot read file ({what})")
+        with path.open("rb") as f:
+            raw = f.read(MAX_FILE_BYTES + 1)
     except OSError as exc:
-        raise ConfigError(str(path), "", f"cannot read file ({exc.strerror or exc})") from None
+        raise ConfigError(file, "", f"cannot read file ({exc.strerror or exc})") from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise ConfigError(file, "", f"larger than {MAX_FILE_BYTES // 1024} KiB: not a configuration file")
+    nul = raw.find(b"\0")
+    if nul >= 0:
+        raise ConfigError(file, "", f"a binary file (NUL byte at offset {nul}), not YAML text")
     try:
-        data = yaml.safe_load(text)
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise ConfigError(file, "", f"not UTF-8 text (byte 0x{raw[exc.start]:02x} at line {line}); "
+                          "save the file as UTF-8") from None
+    if not text.strip():
+        raise ConfigError(file, "", "the file is empty")
+    loader = _CheckedLoader(text)
+    try:
+        data = loader.get_single_data()
+    except _LimitsExceeded as exc:
+        raise ConfigError(file, exc.key, f"{exc.message}{_where(exc.mark)}") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise ConfigError(str(path), "", f"not valid YAML{where}") from None
+        problem = getattr(exc, "problem", None)
+        raise ConfigError(file, "", f"not valid YAML{_where(mark)}" + (f": {problem}" if problem else "")) \
+            from None
+    finally:
+        loader.dispose()
     if data is None:
-        data = {}
+        raise ConfigError(file, "", "holds no values (only comments?)")
     if not isinstance(data, dict):
-        raise ConfigError(str(path), "", f"top level must be a mapping, got {type(data).__name__}")
+        raise ConfigError(file, "", f"top level must be a mapping, got {_kind(data)}")
     return data
+
+
+def _where(mark: Any) -> str:
+    return f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
 
 
 class Section:
@@ -119,9 +226,9 @@ class Section:
         value = self.raw(name, default)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.error(name, f"must be a number, got {_kind(value)}")
-        value = float(value)
-        if not np.isfinite(value):
-            raise self.error(name, f"must be finite, got {value}")
+        value = _finite(value)
+        if value is None:
+            raise self.error(name, f"must be finite, got {_kind(self.data.get(name, default))}")
         _check_range(self, name, value, gt, ge, lt, le)
         return value
 
@@ -148,10 +255,12 @@ class Section:
             raise self.error(name, f"must be one of {', '.join(choices)}, got {value!r}")
         return value
 
-    def vector(self, name: str, default: Any = _MISSING, *, length: int | None = None) -> np.ndarray:
-        """A list of finite numbers as a float64 array of shape (length,)."""
+    def vector(
+        self, name: str, default: Any = _MISSING, *, length: int | None = None, limit: float = VECTOR_LIMIT
+    ) -> np.ndarray:
+        """A list of finite numbers, each within +-limit, as a float64 array of shape (length,)."""
         value = self.raw(name, default)
-        return as_vector(value, self.file, self.key(name), length)
+        return as_vector(value, self.file, self.key(name), length, limit)
 
     def matrix_weight(self, name: str, default: Any = _MISSING, *, size: int = 2) -> np.ndarray:
         """A weight matrix: a scalar (times identity), a diagonal list, or a full square matrix,
@@ -161,7 +270,8 @@ class Section:
         if isinstance(value, np.ndarray):  # the (already valid) default matrix
             return value.copy()
         if isinstance(value, (int, float)) and not isinstance(value, bool):
-            mat = float(value) * np.eye(size)
+            scalar = _finite(value)
+            mat = (np.nan if scalar is None else scalar) * np.eye(size)
         elif isinstance(value, list) and value and all(isinstance(v, list) for v in value):
             mat = np.array([as_vector(row, self.file, key, size) for row in value])
             if mat.shape != (size, size):
@@ -172,8 +282,14 @@ class Section:
             raise self.error(name, f"must be a number, a diagonal list or a {size}x{size} matrix")
         if not np.all(np.isfinite(mat)) or not np.allclose(mat, mat.T):
             raise self.error(name, "must be a finite symmetric matrix")
-        if np.linalg.eigvalsh(mat).min() <= 0.0:
+        eig = np.linalg.eigvalsh(mat)
+        if eig.min() <= 0.0:
             raise self.error(name, "must be positive definite")
+        if eig.max() > WEIGHT_MAX or eig.min() < WEIGHT_MIN:
+            # The QPs' tolerances (solver.eps_*) are absolute: far outside the built-in weights'
+            # range (0.01 .. 50) a solution stops meaning what the tolerances promise.
+            raise self.error(name, f"eigenvalues must lie in [{WEIGHT_MIN:g}, {WEIGHT_MAX:g}], got "
+                             f"{eig.min():.3g} .. {eig.max():.3g}")
         return mat
 
     def section(self, name: str, default: Any = _MISSING) -> Section:
@@ -182,30 +298,50 @@ class Section:
             raise self.error(name, "missing (required)")
         return Section(value if value is not None else {}, self.file, self.key(name))
 
-    def items(self, name: str, default: Any = _MISSING) -> list[Any]:
+    def items(self, name: str, default: Any = _MISSING, *, max_len: int = MAX_ITEMS) -> list[Any]:
         value = self.raw(name, default)
         if not isinstance(value, list):
             raise self.error(name, f"must be a list, got {_kind(value)}")
+        if len(value) > max_len:
+            raise self.error(name, f"at most {max_len} entries, got {len(value)}")
         return value
 
-    def sections(self, name: str, default: Any = _MISSING) -> list[Section]:
+    def sections(self, name: str, default: Any = _MISSING, *, max_len: int = MAX_ITEMS) -> list[Section]:
         """A list of mappings, each as a Section with an indexed path (``robots[2]``)."""
-        values = self.items(name, default)
+        values = self.items(name, default, max_len=max_len)
         base = self.key(name)
         return [Section(v, self.file, f"{base}[{i}]") for i, v in enumerate(values)]
 
 
-def as_vector(value: Any, file: str, key: str, length: int | None = None) -> np.ndarray:
+def as_vector(
+    value: Any, file: str, key: str, length: int | None = None, limit: float | None = None
+) -> np.ndarray:
+    """A list of finite numbers within +-limit (default :data:`VECTOR_LIMIT`) as a float64 array."""
+    limit = VECTOR_LIMIT if limit is None else limit
     if not isinstance(value, list) or not all(
         isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
     ):
         raise ConfigError(file, key, f"must be a list of numbers, got {_kind(value)}")
-    arr = np.asarray(value, dtype=float)
-    if length is not None and arr.shape != (length,):
-        raise ConfigError(file, key, f"must have {length} numbers, got {arr.size}")
-    if not np.all(np.isfinite(arr)):
+    if length is not None and len(value) != length:
+        raise ConfigError(file, key, f"must have {length} numbers, got {len(value)}")
+    if len(value) > MAX_ITEMS:
+        raise ConfigError(file, key, f"at most {MAX_ITEMS} numbers, got {len(value)}")
+    numbers = [_finite(v) for v in value]
+    if any(v is None for v in numbers):
         raise ConfigError(file, key, "numbers must be finite")
+    arr = np.asarray(numbers, dtype=float)
+    if arr.size and np.abs(arr).max() > limit:
+        raise ConfigError(file, key, f"numbers must lie within +-{limit:g}, got {np.abs(arr).max():g}")
     return arr
+
+
+def _finite(value: int | float) -> float | None:
+    """float(value), or None when it is not finite (inf, nan, or an int beyond float range)."""
+    try:
+        out = float(value)
+    except OverflowError:
+        return None
+    return out if np.isfinite(out) else None
 
 
 def _check_range(section: Section, name: str, value: float, gt, ge, lt, le) -> None:
@@ -223,10 +359,16 @@ def _kind(value: Any) -> str:
     if value is None:
         return "nothing"
     if isinstance(value, str):
-        return f"the text {value!r}"
+        return f"the text {_short(repr(value))}"
     if isinstance(value, (list, dict)):
         return type(value).__name__
-    return f"{type(value).__name__} {value!r}"
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > 10**15:
+        return f"int of {len(str(abs(value)))} digits"
+    return f"{type(value).__name__} {_short(repr(value))}"
+
+
+def _short(text: str, n: int = 60) -> str:
+    return text if len(text) <= n else text[: n - 3] + "..."
 
 
 def builtin_dir(kind: str) -> Path:

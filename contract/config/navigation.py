@@ -40,6 +40,8 @@ class MappingConfig:
                 raise ValueError(f"{name}: expected >= 0, got {getattr(self, name)}")
         if self.pad_m <= 0.0:
             raise ValueError("pad_m: expected > 0 (pieces need an interior)")
+        if 0.0 < self.free_cell_m < 0.01:
+            raise ValueError(f"free_cell_m: expected 0 (off) or >= 0.01, got {self.free_cell_m}")
         if self.min_points < 1:
             raise ValueError(f"min_points: expected >= 1, got {self.min_points}")
         if self.max_vertices < 4:
@@ -111,6 +113,20 @@ class NavigationConfig:
     scaling: ScalingConfig = field(default_factory=ScalingConfig)
 
 
+# Upper bounds of the helpers' fields; a field not listed here is a length, rate or time, at most
+# LENGTH_MAX (a number) or COUNT_MAX (an integer).
+LENGTH_MAX = 1.0e3  # [m], [m/s], [s], ...: larger than any arena the robots map
+COUNT_MAX = 10_000
+_UPPER = {
+    "max_vertices": 64,  # the visibility graph grows with the square of all vertices
+    "pad_sides": 64,  # sides of one padding polygon
+    "min_points": 1000,  # points of one cluster
+    "min_scale": 1.0,
+    "min_fraction": 1.0,
+}
+_LOWER = {"pad_sides": 3}  # a polygon
+
+
 def _sub(s: Section, name: str, cls: type) -> object:
     """A helper's dataclass from a sub-section: every field optional, unknown keys rejected."""
     sub = s.section(name, {})
@@ -121,9 +137,10 @@ def _sub(s: Section, name: str, cls: type) -> object:
         if isinstance(default, bool):
             values[f.name] = sub.boolean(f.name, default)
         elif isinstance(default, int):
-            values[f.name] = sub.integer(f.name, default, ge=0)
+            values[f.name] = sub.integer(f.name, default, ge=_LOWER.get(f.name, 0),
+                                         le=int(_UPPER.get(f.name, COUNT_MAX)))
         else:
-            values[f.name] = sub.number(f.name, default, ge=0.0)
+            values[f.name] = sub.number(f.name, default, ge=0.0, le=_UPPER.get(f.name, LENGTH_MAX))
     sub.done()
     try:
         return cls(**values)
@@ -138,15 +155,16 @@ def parse_navigation(s: Section, robot_ids: tuple[str, ...], offsets_m: np.ndarr
     if mapper not in robot_ids:
         raise s.error("mapper", f"no robot {mapper!r} in this fleet ({', '.join(robot_ids)})")
     d = NavigationConfig(mapper)
-    plate = s.vector("plate_size_m", length=2) if s.has("plate_size_m") else None
+    plate = s.vector("plate_size_m", length=2, limit=100.0) if s.has("plate_size_m") else None
     cfg = NavigationConfig(
         mapper=mapper,
         map_obstacles=s.boolean("map_obstacles", d.map_obstacles),
-        margin_m=s.number("margin_m", d.margin_m, ge=0.0),
+        # Margins [m] are robot-sized: at most 10 m.
+        margin_m=s.number("margin_m", d.margin_m, ge=0.0, le=10.0),
         plate_size_m=None if plate is None else (float(plate[0]), float(plate[1])),
-        support_margin_m=s.number("support_margin_m", d.support_margin_m, ge=0.0),
-        max_overhang_m=s.number("max_overhang_m", d.max_overhang_m, gt=0.0),
-        teammate_margin_m=s.number("teammate_margin_m", d.teammate_margin_m, ge=0.0),
+        support_margin_m=s.number("support_margin_m", d.support_margin_m, ge=0.0, le=10.0),
+        max_overhang_m=s.number("max_overhang_m", d.max_overhang_m, gt=0.0, le=10.0),
+        teammate_margin_m=s.number("teammate_margin_m", d.teammate_margin_m, ge=0.0, le=10.0),
         mapping=_sub(s, "mapping", MappingConfig),
         timing=_sub(s, "timing", TimingConfig),
         scaling=_sub(s, "scaling", ScalingConfig),

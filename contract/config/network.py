@@ -12,8 +12,34 @@ from dataclasses import dataclass
 from contract.config.loader import Section
 
 MODES = ("peer", "client", "router")
+ENDPOINTS_MAX = 64  # listen or connect endpoints of one session
 _NAMESPACE = re.compile(r"^[A-Za-z0-9_-]{1,32}(/[A-Za-z0-9_-]{1,32})*$")
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
+_HOST = re.compile(r"^(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9]([A-Za-z0-9.-]{0,251}[A-Za-z0-9])?)$")
+
+
+def endpoint_problem(text: object) -> str | None:
+    """What is wrong with a Zenoh endpoint ``PROTO/HOST:PORT[?metadata][#config]``, or None.
+
+    Checked before a session opens, so a typo is a configuration error and not a Zenoh
+    exception: the protocol, a host name or an IPv4/[IPv6] address, a port 0-65535
+    (``unixsock-stream/PATH`` takes a path instead).
+    """
+    example = "like tcp/127.0.0.1:7447"
+    if not isinstance(text, str) or not _ENDPOINT.match(text) or len(text) > 1024:
+        return f"must be a Zenoh endpoint {example}, got {text!r:.80}"
+    proto, address = text.split("/", 1)
+    address = re.split(r"[?#]", address, maxsplit=1)[0]
+    if proto == "unixsock-stream":
+        return None if address else f"needs a socket path, got {text!r}"
+    host, sep, port = address.rpartition(":")
+    if not sep or not host:
+        return f"must be PROTO/HOST:PORT {example}, got {text!r}"
+    if not _HOST.match(host):
+        return f"has no valid host ({host!r}), {example}"
+    if not port.isdigit() or int(port) > 65535:
+        return f"port must be a number 0-65535, got {port!r} in {text!r}"
+    return None
 
 
 @dataclass(frozen=True)
@@ -40,12 +66,12 @@ def parse_network(s: Section) -> NetworkConfig:
     d = NetworkConfig()
     cfg = NetworkConfig(
         mode=s.string("mode", d.mode, choices=MODES),
-        listen=tuple(str(e) for e in s.items("listen", [])),
-        connect=tuple(str(e) for e in s.items("connect", [])),
+        listen=tuple(s.items("listen", [], max_len=ENDPOINTS_MAX)),
+        connect=tuple(s.items("connect", [], max_len=ENDPOINTS_MAX)),
         multicast_scouting=s.boolean("multicast_scouting", d.multicast_scouting),
-        pose_max_age_s=s.number("pose_max_age_s", d.pose_max_age_s, gt=0.0),
+        pose_max_age_s=s.number("pose_max_age_s", d.pose_max_age_s, gt=0.0, le=60.0),  # a minute-old pose
         slot_fraction=s.number("slot_fraction", d.slot_fraction, gt=0.0, le=1.0),
-        lockstep_timeout_s=s.number("lockstep_timeout_s", d.lockstep_timeout_s, gt=0.0),
+        lockstep_timeout_s=s.number("lockstep_timeout_s", d.lockstep_timeout_s, gt=0.0, le=3600.0),
         namespace=s.string("namespace") if s.has("namespace") else d.namespace,
         lease_s=s.number("lease_s", d.lease_s, ge=0.5, le=600.0),
         queue_depth=s.integer("queue_depth", d.queue_depth, ge=1, le=65536),
@@ -57,8 +83,9 @@ def parse_network(s: Section) -> NetworkConfig:
         raise s.error("namespace", "must be '/'-separated chunks of 1-32 letters, digits, '_' or '-'")
     for name, endpoints in (("listen", cfg.listen), ("connect", cfg.connect)):
         for j, e in enumerate(endpoints):
-            if not _ENDPOINT.match(e):
-                raise s.error(f"{name}[{j}]", f"must be a Zenoh endpoint like tcp/127.0.0.1:7447, got {e!r}")
+            problem = endpoint_problem(e)
+            if problem:
+                raise s.error(f"{name}[{j}]", problem)
     if cfg.mode == "client" and not cfg.connect:
         raise s.error("connect", "a client must connect to at least one endpoint (a router or peer)")
     s.done()

@@ -19,6 +19,7 @@ Built-in scenarios and fleets live in ``contract/data`` and are found by name.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,6 +38,13 @@ from contract.config.world import (
 )
 from contract.geometry import point_segment_distance, points_in_polygon
 from contract.support import supports_hold
+
+COORD_MAX_M = 1.0e4  # |x|, |y| of a position in the world [m]: 10 km around the origin
+DURATION_MAX_S = 86_400.0  # a day of simulated time
+STEPS_MAX = 100_000  # duration_s / T_s: the run keeps ~40 floats per robot and step for its
+#   evidence (100k steps of 5 robots: ~160 MB)
+WAYPOINTS_MAX = 10_000  # reference.path
+_NAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 
 
 @dataclass(frozen=True)
@@ -73,6 +81,9 @@ def load_scenario(name_or_path: str) -> ScenarioConfig:
     path = resolve(name_or_path, "scenarios")
     s = Section(read_yaml(path), str(path))
     name = s.string("scenario")
+    if not _NAME.match(name):
+        raise s.error("scenario", f"must be 1-64 letters, digits, '_', '-' or '.' (it names the run "
+                      f"directory), got {name!r:.80}")
     description = s.string("description") if s.has("description") else ""
     fleet_ref = s.string("fleet")
     try:
@@ -83,7 +94,10 @@ def load_scenario(name_or_path: str) -> ScenarioConfig:
         raise
     start = _parse_start(s.section("start"), fleet)
     reference = _parse_reference(s.section("reference"), fleet)
-    duration = s.number("duration_s", gt=0.0)
+    duration = s.number("duration_s", gt=0.0, le=DURATION_MAX_S)
+    problem = duration_problem(duration, fleet)
+    if problem:
+        raise s.error("duration_s", problem)
     plate = parse_plate(s.section("plate")) if s.has("plate") else None
     world = parse_world(s.section("world", {}))
     sensors = parse_sensors(s.section("sensors", {}), fleet.ids)
@@ -98,21 +112,33 @@ def load_scenario(name_or_path: str) -> ScenarioConfig:
                           plate, world, sensors, physics)
 
 
+def duration_problem(duration_s: float, fleet: FleetConfig) -> str | None:
+    """What is wrong with a run of ``duration_s`` for this fleet's T_s (at least one step, at most
+    :data:`STEPS_MAX`), or None. The command line's ``--duration`` and ``--ts`` are checked too."""
+    ts = fleet.controller.ts_s
+    if not duration_s >= ts - 1e-12:
+        return f"must be at least one sampling period T_s = {ts:g} s, got {duration_s:g}"
+    if duration_s / ts > STEPS_MAX:
+        return f"gives {duration_s / ts:.0f} steps of T_s = {ts:g} s, at most {STEPS_MAX}"
+    return None
+
+
 def _parse_reference(ref: Section, fleet: FleetConfig) -> ReferenceConfig:
     given = [k for k in ("com", "goal", "path") if ref.has(k)]
     if len(given) != 1:
         raise ref.error("com", "give exactly one of com (setpoint), goal (navigation) or path (a priori)")
     kind = given[0]
     if kind == "path":
-        rows = ref.items("path")
+        rows = ref.items("path", max_len=WAYPOINTS_MAX)
         if len(rows) < 2:
             raise ref.error("path", f"needs at least 2 waypoints, got {len(rows)}")
-        pts = np.array([as_vector(r, ref.file, f"{ref.key('path')}[{j}]", 2) for j, r in enumerate(rows)])
+        pts = np.array([as_vector(r, ref.file, f"{ref.key('path')}[{j}]", 2, COORD_MAX_M)
+                        for j, r in enumerate(rows)])
         if np.any(np.linalg.norm(np.diff(pts, axis=0), axis=1) < 1e-9):
             raise ref.error("path", "consecutive waypoints must differ")
         out = ReferenceConfig(pts[-1], "path", pts)
     else:
-        point = ref.vector(kind, length=2)
+        point = ref.vector(kind, length=2, limit=COORD_MAX_M)
         out = ReferenceConfig(point, kind, point[None, :] if kind == "goal" else None)
     if kind != "com" and fleet.navigation is None:
         raise ref.error(kind, f"a {kind} needs the fleet's navigation section ({fleet.source})")
@@ -123,7 +149,7 @@ def _parse_reference(ref: Section, fleet: FleetConfig) -> ReferenceConfig:
 def _parse_start(s: Section, fleet: FleetConfig) -> np.ndarray:
     start = np.zeros((fleet.n, 2))
     for i, rid in enumerate(fleet.ids):
-        start[i] = s.vector(rid)
+        start[i] = s.vector(rid, length=2, limit=COORD_MAX_M)
     s.done()
     return start
 

@@ -36,6 +36,11 @@ import numpy as np
 
 from contract.config.loader import Section, as_vector
 
+COORD_MAX_M = 1.0e4  # |x|, |y| of a world point [m] (as contract.config.scenario.COORD_MAX_M)
+OBSTACLES_MAX = 1000  # obstacles of one world
+VERTICES_MAX = 1000  # vertices of one polygon: the self-intersection check is O(k^2)
+SEED_MAX = 2**32 - 1  # numpy seeds
+
 
 @dataclass(frozen=True)
 class FrictionConfig:
@@ -112,7 +117,7 @@ class PhysicsConfig:
 
 def parse_plate(s: Section) -> PlateConfig:
     d = PlateConfig()
-    size = s.vector("size_m", list(d.size_m), length=2)
+    size = s.vector("size_m", list(d.size_m), length=2, limit=100.0)  # a plate carried by robots
     if np.any(size <= 0.0):
         raise s.error("size_m", f"both sides must be > 0, got {size.tolist()}")
     mesh = s.items("mesh", list(d.mesh))
@@ -123,7 +128,7 @@ def parse_plate(s: Section) -> PlateConfig:
     if (mesh[0] + 1) * (mesh[1] + 1) > 2601:
         # the condensed compliance is dense, n_nodes^2 floats, and costs ~n_nodes^2.5 to build
         raise s.error("mesh", f"at most 2601 nodes ((nx + 1) (ny + 1)), got {(mesh[0] + 1) * (mesh[1] + 1)}")
-    pose = s.vector("pose", length=3) if s.has("pose") else None
+    pose = s.vector("pose", length=3, limit=COORD_MAX_M) if s.has("pose") else None
     f = s.section("friction", {})
     fd = FrictionConfig()
     friction = FrictionConfig(
@@ -133,13 +138,15 @@ def parse_plate(s: Section) -> PlateConfig:
     f.done()
     cfg = PlateConfig(
         size_m=(float(size[0]), float(size[1])),
-        mass_kg=s.number("mass_kg", d.mass_kg, gt=0.0),
+        mass_kg=s.number("mass_kg", d.mass_kg, gt=0.0, le=1.0e4),
         thickness_m=s.number("thickness_m", d.thickness_m, gt=0.0),
-        youngs_modulus_pa=s.number("youngs_modulus_pa", d.youngs_modulus_pa, gt=0.0),
+        # foams (1e5 Pa) to diamond (1.2e12 Pa): the plate's stiffness matrix stays well conditioned
+        youngs_modulus_pa=s.number("youngs_modulus_pa", d.youngs_modulus_pa, gt=0.0, ge=1.0e5,
+                                     le=1.0e13),
         poisson_ratio=s.number("poisson_ratio", d.poisson_ratio, gt=-1.0, lt=0.5),
         mesh=(int(mesh[0]), int(mesh[1])),
         pose=pose,
-        support_height_m=s.number("support_height_m", d.support_height_m, gt=0.0),
+        support_height_m=s.number("support_height_m", d.support_height_m, gt=0.0, le=10.0),
         friction=friction,
     )
     if cfg.thickness_m >= 0.5 * min(cfg.size_m):
@@ -150,16 +157,16 @@ def parse_plate(s: Section) -> PlateConfig:
 
 def parse_world(s: Section) -> WorldConfig:
     obstacles = []
-    for o in s.sections("obstacles", []):
+    for o in s.sections("obstacles", [], max_len=OBSTACLES_MAX):
         name = o.string("name", f"obstacle{len(obstacles)}")
-        pts = o.items("polygon")
+        pts = o.items("polygon", max_len=VERTICES_MAX)
         poly = np.array([_point(o, "polygon", i, p) for i, p in enumerate(pts)]) if pts else np.zeros((0, 2))
         problem = polygon_problem(poly)
         if problem:
             raise o.error("polygon", problem)
         obstacles.append(Obstacle(name, poly))
         o.done()
-    bounds = s.vector("bounds_m", length=4) if s.has("bounds_m") else None
+    bounds = s.vector("bounds_m", length=4, limit=COORD_MAX_M) if s.has("bounds_m") else None
     if bounds is not None and not (bounds[2] > bounds[0] and bounds[3] > bounds[1]):
         raise s.error("bounds_m", f"must be [x_min, y_min, x_max, y_max], max > min, got {bounds.tolist()}")
     s.done()
@@ -173,8 +180,8 @@ def parse_sensors(s: Section, robot_ids: tuple[str, ...]) -> SensorsConfig:
         robots=_robot_list(sc, robot_ids),
         fov_deg=sc.number("fov_deg", d.fov_deg, gt=0.0, le=360.0),
         beams=sc.integer("beams", d.beams, ge=1, le=10000),
-        max_range_m=sc.number("max_range_m", d.max_range_m, gt=0.0),
-        noise_std_m=sc.number("noise_std_m", d.noise_std_m, ge=0.0),
+        max_range_m=sc.number("max_range_m", d.max_range_m, gt=0.0, le=1000.0),  # long-range lidars: 300 m
+        noise_std_m=sc.number("noise_std_m", d.noise_std_m, ge=0.0, le=10.0),
         dropout=sc.number("dropout", d.dropout, ge=0.0, lt=1.0),
     )
     sc.done()
@@ -182,12 +189,12 @@ def parse_sensors(s: Section, robot_ids: tuple[str, ...]) -> SensorsConfig:
     di = InfraredConfig()
     infrared = InfraredConfig(
         robots=_robot_list(ir, robot_ids),
-        max_range_m=ir.number("max_range_m", di.max_range_m, gt=0.0),
-        noise_std_m=ir.number("noise_std_m", di.noise_std_m, ge=0.0),
+        max_range_m=ir.number("max_range_m", di.max_range_m, gt=0.0, le=10.0),  # Sharp sensors: 0.3 m
+        noise_std_m=ir.number("noise_std_m", di.noise_std_m, ge=0.0, le=1.0),
         dropout=ir.number("dropout", di.dropout, ge=0.0, lt=1.0),
     )
     ir.done()
-    seed = s.integer("seed", 0, ge=0)
+    seed = s.integer("seed", 0, ge=0, le=SEED_MAX)
     s.done()
     return SensorsConfig(scanner, infrared, seed)
 
@@ -199,12 +206,12 @@ def parse_physics(s: Section, robot_ids: tuple[str, ...] = ()) -> PhysicsConfig:
     for rid in list(ext.data):
         if str(rid) not in robot_ids:
             raise ext.error(str(rid), f"no robot {rid!r} in the fleet ({', '.join(robot_ids)})")
-        forces[str(rid)] = ext.vector(rid, length=2)
+        forces[str(rid)] = ext.vector(rid, length=2, limit=1.0e4)  # [N]: a push on a 20 kg robot
     ext.done()
     cfg = PhysicsConfig(
         dt_s=s.number("dt_s", d.dt_s, gt=0.0, le=0.05),
-        contact_update_m=s.number("contact_update_m", d.contact_update_m, ge=0.0),
-        gravity_m_s2=s.number("gravity_m_s2", d.gravity_m_s2, gt=0.0),
+        contact_update_m=s.number("contact_update_m", d.contact_update_m, ge=0.0, le=1.0),
+        gravity_m_s2=s.number("gravity_m_s2", d.gravity_m_s2, gt=0.0, le=100.0),  # 10 g
         external_force_n=forces,
     )
     s.done()
@@ -247,11 +254,11 @@ def _segments_cross(a, b, c, d) -> bool:
 
 
 def _point(s: Section, name: str, i: int, value) -> np.ndarray:
-    return as_vector(value, s.file, f"{s.key(name)}[{i}]", 2)
+    return as_vector(value, s.file, f"{s.key(name)}[{i}]", 2, COORD_MAX_M)
 
 
 def _robot_list(s: Section, robot_ids: tuple[str, ...]) -> tuple[str, ...]:
-    robots = tuple(map(str, s.items("robots", [])))
+    robots = tuple(map(str, s.items("robots", [], max_len=1000)))
     for i, rid in enumerate(robots):
         if rid not in robot_ids:
             raise s.error(f"robots[{i}]", f"no robot {rid!r} in the fleet ({', '.join(robot_ids)})")
