@@ -4,7 +4,8 @@ Each subcommand lives in its own module under :mod:`palanquin.commands` and expo
 ``register(subparsers)``, which adds its parser and sets ``func(args) -> int``. Modules are
 discovered, so adding a command never touches this file.
 
-Configuration and scenario errors print ``file: key: what is wrong`` and exit with code 2.
+Configuration, scenario and command-line errors print ``file: key: what is wrong`` (for the
+command line ``command line: --option: what is wrong``) and exit with code 2, without a traceback.
 """
 
 from __future__ import annotations
@@ -17,14 +18,13 @@ import sys
 
 import palanquin.commands
 from contract.config.loader import ConfigError
+from palanquin.commands._common import CommandLineError, Parser
 
 EXIT_CONFIG = 2
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="palanquin", description="Distributed MPC for robots carrying a plate, over Zenoh."
-    )
+    parser = Parser(prog="palanquin", description="Distributed MPC for robots carrying a plate, over Zenoh.")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for info in sorted(pkgutil.iter_modules(palanquin.commands.__path__), key=lambda m: m.name):
@@ -35,9 +35,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def parse(argv: list[str] | None = None) -> argparse.Namespace:
+    """The parsed command line; :class:`CommandLineError` for a bad one (``--help`` still exits 0)."""
+    return build_parser().parse_args(argv)
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parse(argv)
+    except CommandLineError as exc:
+        print(f"{exc.usage}palanquin: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO,
         format="%(asctime)s %(name)s %(levelname)s %(message)s",

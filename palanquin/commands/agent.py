@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from palanquin.commands._common import (
     add_mode_args,
     add_network_args,
     add_scheme_args,
+    existing_file,
     load_scenario_with,
     open_bus,
     scheme_overrides,
@@ -18,7 +18,8 @@ from palanquin.commands._common import (
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("agent", help="run one robot's agent on Zenoh")
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--config", type=Path, help="the fleet file (on a robot: /etc/palanquin/fleet.yaml)")
+    src.add_argument("--config", type=existing_file,
+                     help="the fleet file (on a robot: /etc/palanquin/fleet.yaml)")
     src.add_argument("--scenario", help="take the fleet of a scenario (simulation, palanquin swarm)")
     p.add_argument("--robot", required=True, help="this robot's id in the fleet")
     add_scheme_args(p)

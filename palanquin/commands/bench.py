@@ -5,24 +5,32 @@ from __future__ import annotations
 import argparse
 import json
 
+from contract.config.fleet import DENSE_QP_MAX, HORIZON_MAX, ROBOTS_MAX
+from palanquin.commands._common import DURATION, CommandLineError, Number
+
+ROBOTS = Number(ge=2, le=ROBOTS_MAX, integer=True)
+REPEATS = Number(ge=1, le=100_000, integer=True)
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="measure speed (solver, simulator, ...)")
     what = p.add_subparsers(dest="what", metavar="WHAT", required=True)
     s = what.add_parser("solve", help="one local update+solve of SDMPC and IDMPC")
-    s.add_argument("--robots", type=int, default=5)
-    s.add_argument("--horizon", type=int, action="append", help="H (repeatable; default 10, 20, 30)")
-    s.add_argument("--samples", type=int, default=300)
+    s.add_argument("--robots", type=ROBOTS, default=5)
+    s.add_argument("--horizon", type=Number(ge=2, le=HORIZON_MAX, integer=True), action="append",
+                   help="H (repeatable; default 10, 20, 30)")
+    s.add_argument("--samples", type=REPEATS, default=300)
     s.add_argument("--json", action="store_true", help="print JSON instead of a table")
     s.set_defaults(func=solve)
     m = what.add_parser("sim", help="the plate simulator alone: real-time factor")
-    m.add_argument("--robots", type=int, default=5)
-    m.add_argument("--dt", type=float, default=0.002, help="physics step [s]")
-    m.add_argument("--duration", type=float, default=20.0, help="simulated time per repeat [s]")
-    m.add_argument("--repeats", type=int, default=3)
+    m.add_argument("--robots", type=ROBOTS, default=5)
+    m.add_argument("--dt", type=Number(gt=0.0, le=0.05), default=0.002,
+                   help="physics step [s] (as physics.dt_s)")
+    m.add_argument("--duration", type=DURATION, default=20.0, help="simulated time per repeat [s]")
+    m.add_argument("--repeats", type=REPEATS, default=3)
     m.set_defaults(func=sim)
     n = what.add_parser("navigation", help="mapping, planning and timing per call")
-    n.add_argument("--repeats", type=int, default=20)
+    n.add_argument("--repeats", type=REPEATS, default=20)
     n.set_defaults(func=navigation)
     r = what.add_parser("recording", help="the swarm's step time with and without `palanquin record`")
     r.add_argument("--duration", type=float, default=20.0, help="seconds per run (real time)")
@@ -33,7 +41,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 def solve(args: argparse.Namespace) -> int:
     from benchmarks.bench_solve import bench_solve, format_table
 
-    result = bench_solve(args.robots, tuple(args.horizon or (10, 20, 30)), args.samples)
+    horizons = tuple(args.horizon or (10, 20, 30))
+    if 2 * args.robots * max(horizons) > DENSE_QP_MAX:  # as controller.horizon in a fleet file
+        raise CommandLineError("--horizon", f"2 N H must be <= {DENSE_QP_MAX} (the dense IDMPC QP), got "
+                               f"2 x {args.robots} x {max(horizons)}")
+    result = bench_solve(args.robots, horizons, args.samples)
     print(json.dumps(result, indent=2) if args.json else format_table(result))
     return 0
 

@@ -20,6 +20,10 @@ import re
 from pathlib import Path
 
 from contract.config.loader import ConfigError
+from palanquin.commands._common import Number, existing_dir, existing_file, output_path
+
+SIDE_M = Number(gt=0.0, le=1.0)  # a printed square or marker [m]
+IMAGE_SIDE_MAX_PX = 20_000  # a printed board image
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -27,30 +31,32 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sub = p.add_subparsers(dest="what", metavar="WHAT", required=True)
 
     i = sub.add_parser("intrinsics", help="camera matrix and distortion from ChArUco board images")
-    i.add_argument("--images", required=True, type=Path, help="folder of board images")
+    i.add_argument("--images", required=True, type=existing_dir, help="folder of board images")
     _board_args(i)
-    i.add_argument("--out", required=True, type=Path, help="intrinsics file to write (.yaml or .json)")
+    i.add_argument("--out", required=True, type=output_path, help="intrinsics file to write (.yaml or .json)")
     i.set_defaults(func=intrinsics_main)
 
     f = sub.add_parser("floor", help="camera pose over the floor from reference markers")
-    f.add_argument("--config", required=True, type=Path, help="fleet file (camera.reference_markers)")
+    f.add_argument("--config", required=True, type=existing_file,
+                   help="fleet file (camera.reference_markers)")
     f.add_argument("--source", required=True, help="camera:IDX | video:PATH | images:DIR")
     f.add_argument("--intrinsics", help="intrinsics file (default: camera.intrinsics_file)")
-    f.add_argument("--frames", type=int, default=10, help="frames to average (default 10)")
-    f.add_argument("--out", type=Path, help="floor file to write (default: camera.floor_file)")
+    f.add_argument("--frames", type=Number(ge=1, le=10_000, integer=True), default=10,
+                   help="frames to average (default 10)")
+    f.add_argument("--out", type=output_path, help="floor file to write (default: camera.floor_file)")
     f.set_defaults(func=floor_main)
 
     b = sub.add_parser("board", help="draw a ChArUco board image to print")
     _board_args(b)
-    b.add_argument("--px-per-square", type=int, default=200)
-    b.add_argument("--out", required=True, type=Path, help="image file to write (.png)")
+    b.add_argument("--px-per-square", type=Number(ge=10, le=2000, integer=True), default=200)
+    b.add_argument("--out", required=True, type=output_path, help="image file to write (.png)")
     b.set_defaults(func=board_main)
 
 
 def _board_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--board", required=True, help="squares as XxY, e.g. 7x5")
-    p.add_argument("--square-m", required=True, type=float, help="square side [m]")
-    p.add_argument("--marker-m", required=True, type=float, help="marker side [m]")
+    p.add_argument("--square-m", required=True, type=SIDE_M, help="square side [m]")
+    p.add_argument("--marker-m", required=True, type=SIDE_M, help="marker side [m]")
     p.add_argument("--dictionary", default="DICT_4X4_50", help="ArUco dictionary (default DICT_4X4_50)")
     p.add_argument("--legacy", action="store_true", help="board printed by OpenCV < 4.6")
 
@@ -59,9 +65,10 @@ def _spec(args: argparse.Namespace):
     from contract.config.camera import DICTIONARIES
     from localization.calibration import CharucoSpec
 
-    m = re.fullmatch(r"(\d+)x(\d+)", args.board)
-    if not m:
-        raise ConfigError("command line", "--board", f"must be XxY squares, e.g. 7x5, got {args.board!r}")
+    m = re.fullmatch(r"(\d{1,3})x(\d{1,3})", args.board)
+    if not m or not (2 <= int(m[1]) <= 100 and 2 <= int(m[2]) <= 100):
+        raise ConfigError("command line", "--board", f"must be XxY squares, 2-100 each, e.g. 7x5, "
+                          f"got {args.board[:40]!r}")
     if args.dictionary not in DICTIONARIES:
         raise ConfigError("command line", "--dictionary", f"unknown ArUco dictionary {args.dictionary!r}")
     spec = CharucoSpec(int(m[1]), int(m[2]), args.square_m, args.marker_m, args.dictionary, args.legacy)
@@ -92,8 +99,6 @@ def floor_main(args: argparse.Namespace) -> int:
     from localization.detector import MarkerDetector
     from localization.sources import open_source
 
-    if args.frames < 1:
-        raise ConfigError("command line", "--frames", f"must be >= 1, got {args.frames}")
     fleet = load_fleet(args.config)
     cam = fleet.camera
     ipath = args.intrinsics or cam.intrinsics_file
@@ -127,6 +132,9 @@ def board_main(args: argparse.Namespace) -> int:
 
     spec = _spec(args)
     px = args.px_per_square
+    if max(spec.squares_x, spec.squares_y) * px > IMAGE_SIDE_MAX_PX:
+        raise ConfigError("command line", "--px-per-square", f"the image would be wider than "
+                          f"{IMAGE_SIDE_MAX_PX} px ({max(spec.squares_x, spec.squares_y)} squares x {px} px)")
     img = spec.board().generateImage((spec.squares_x * px, spec.squares_y * px), marginSize=px // 2)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(args.out), img):

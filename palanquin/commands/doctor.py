@@ -40,6 +40,7 @@ from contract import keys
 from contract.config.fleet import FleetConfig, load_fleet
 from contract.config.loader import ConfigError
 from contract.zenoh_bus import zenoh_config
+from palanquin.commands._common import Endpoints, Number
 
 OK, INFO, WARN, FAIL = "ok", "info", "warn", "FAIL"
 EXIT_OK, EXIT_PROBLEMS, EXIT_CONFIG = 0, 1, 2
@@ -85,10 +86,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--robot", metavar="ID", help="this machine is robot ID (adds the driver and REST checks)")
     p.add_argument("--zenoh-config", metavar="ZENOH_JSON5", help="Zenoh configuration file to use instead "
                    "of the fleet's network section (e.g. /etc/palanquin/zenoh/robot-client.json5)")
-    p.add_argument("--connect", action="append", metavar="ENDPOINT", help="connect here instead (repeatable)")
+    p.add_argument("--connect", action=Endpoints, metavar="ENDPOINT",
+                   help="connect here instead (repeatable)")
     p.add_argument("--robotino", metavar="URL", help="Robotino REST address (default: the fleet's driver "
                    "section for --robot)")
-    p.add_argument("--timeout-s", type=float, default=2.0, help="how long to wait for each answer [s]")
+    p.add_argument("--timeout-s", type=Number(gt=0.0, le=600.0), default=2.0,
+                   help="how long to wait for each answer [s]")
     p.set_defaults(func=_run)
 
 

@@ -60,9 +60,12 @@ def resolve_url(fleet: FleetConfig, robot_id: str, override: str | None) -> str:
 
 def open_bus(fleet: FleetConfig, zenoh_file: str | None) -> ZenohBus:
     """The driver's bus: the fleet's network section, or a Zenoh configuration file."""
+    from palanquin.commands._common import zenoh_errors
+
     decoder = Decoder.for_fleet(fleet)
     if zenoh_file is None:
-        return ZenohBus.open(fleet.network, decoder)
+        with zenoh_errors(fleet.source, "network"):
+            return ZenohBus.open(fleet.network, decoder)
     if not Path(zenoh_file).is_file():
         raise ConfigError(zenoh_file, "", "no such file")
     try:

@@ -21,10 +21,29 @@ from pathlib import Path
 
 import numpy as np
 
+from contract.config.fleet import TS_MAX_S, TS_MIN_S
 from contract.config.loader import ConfigError
+from palanquin.commands._common import (
+    DURATION,
+    ITERATIONS,
+    SEED,
+    WAIT_MAX_S,
+    Endpoints,
+    Number,
+    NumberList,
+    existing_dir,
+    existing_file,
+    output_path,
+    session_source,
+    zenoh_errors,
+)
 
 log = logging.getLogger(__name__)
 EXIT_OK, EXIT_PROBLEMS = 0, 1
+PAYLOAD_MAX = 1_000_000  # float64 values of a probe's payload: 8 MB per message
+DELAY_MS = NumberList(ge=0.0, le=60_000.0)  # [ms]: a minute of one-way delay is a dead link
+WAIT_S = Number(gt=0.0, le=WAIT_MAX_S)  # [s]
+WARMUP_S = Number(ge=0.0, le=3600.0)  # [s] of a run left out of the step figures
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -35,96 +54,95 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     pr = sub.add_parser("probe", help="round trips to every agent's ProbeResponder: RTT, loss, offsets")
     pr.add_argument("--config", required=True, metavar="FLEET.yaml", help="fleet file")
-    pr.add_argument("--duration", type=float, default=10.0, help="how long to measure [s] (default 10)")
-    pr.add_argument("--period-s", type=float, help="one probe per link per period (default: the fleet's T_s)")
+    pr.add_argument("--duration", type=WAIT_S, default=10.0, help="how long to measure [s] (default 10)")
+    pr.add_argument("--period-s", type=Number(gt=0.0, le=60.0),
+                    help="one probe per link per period (default: the fleet's T_s)")
     pr.add_argument("--payload", default=None, help="plan, iterate or a number of float64 values "
                     "(default: the size of the fleet scheme's message)")
     pr.add_argument("--target", action="append", metavar="ID", help="responder id (repeatable; default: "
                     "every robot of the fleet)")
-    pr.add_argument("--connect", action="append", metavar="ENDPOINT",
+    pr.add_argument("--connect", action=Endpoints, metavar="ENDPOINT",
                     help="connect here instead (repeatable)")
     pr.add_argument("--zenoh-config", metavar="FILE", help="Zenoh configuration file instead of the fleet's")
-    pr.add_argument("--timeout-s", type=float, default=5.0,
+    pr.add_argument("--timeout-s", type=Number(gt=0.0, le=600.0), default=5.0,
                     help="wait this long for responders to answer [s]")
-    pr.add_argument("--json", metavar="FILE", type=Path, help="also write the figures and samples as JSON")
+    pr.add_argument("--json", metavar="FILE", type=output_path,
+                    help="also write the figures and samples as JSON")
     pr.set_defaults(func=_probe)
 
     rs = sub.add_parser("respond", help="answer probes as ID until stopped (a machine without an agent)")
     rs.add_argument("--config", required=True, metavar="FLEET.yaml")
     rs.add_argument("--id", required=True, help="responder id (key chunk)")
-    rs.add_argument("--connect", action="append", metavar="ENDPOINT")
-    rs.add_argument("--listen", action="append", metavar="ENDPOINT")
-    rs.add_argument("--duration", type=float, help="stop after this long [s] (default: until Ctrl-C)")
+    rs.add_argument("--connect", action=Endpoints, metavar="ENDPOINT")
+    rs.add_argument("--listen", action=Endpoints, metavar="ENDPOINT")
+    rs.add_argument("--duration", type=WAIT_S, help="stop after this long [s] (default: until Ctrl-C)")
     rs.set_defaults(func=_respond)
 
     md = sub.add_parser("model", help="predicted critical path N (s + h) / h + n_max s + (n_max - 1) h")
-    md.add_argument("--robots", default="5", help="robot counts, comma-separated (default 5)")
+    md.add_argument("--robots", type=NumberList(ge=1, le=1000, integer=True), default="5",
+                    help="robot counts, comma-separated (default 5)")
     md.add_argument("--scheme", default="sdmpc,idmpc", help="sdmpc, idmpc or both (comma-separated)")
-    md.add_argument("--iterations", type=int, default=1, help="IDMPC n_max (default 1)")
-    md.add_argument("--solve-ms", required=True, help="solve time(s) of one local problem [ms], "
+    md.add_argument("--iterations", type=ITERATIONS, default=1,
+                    help="IDMPC n_max (default 1)")
+    md.add_argument("--solve-ms", required=True, type=DELAY_MS,
+                    help="solve time(s) of one local problem [ms], "
                     "one value or comma-separated samples")
     hop = md.add_mutually_exclusive_group(required=True)
-    hop.add_argument("--hop-ms", help="one-way hop(s) [ms], one value or comma-separated samples")
-    hop.add_argument("--probe-json", type=Path, help="hops from `latency probe --json` (RTT / 2)")
-    md.add_argument("--measured", type=Path, help="a sweep's results.csv: print its measured paths beside")
+    hop.add_argument("--hop-ms", type=DELAY_MS,
+                     help="one-way hop(s) [ms], one value or comma-separated samples")
+    hop.add_argument("--probe-json", type=existing_file, help="hops from `latency probe --json` (RTT / 2)")
+    md.add_argument("--measured", type=existing_file,
+                    help="a sweep's results.csv: print its measured paths beside")
     md.set_defaults(func=_model)
 
     rl = sub.add_parser("relay", help="a TCP (or UDP) relay adding delay, jitter and loss")
     rl.add_argument("--listen", default="127.0.0.1:0", metavar="HOST:PORT", help="default 127.0.0.1:0 (free)")
     rl.add_argument("--target", required=True, metavar="HOST:PORT", help="where to forward (tcp/ prefix ok)")
-    rl.add_argument("--delay-ms", type=float, default=0.0, help="one-way delay per direction [ms]")
-    rl.add_argument("--jitter-ms", type=float, default=0.0, help="uniform jitter half-width [ms]")
-    rl.add_argument("--loss", type=float, default=0.0, help="loss probability per segment/datagram")
-    rl.add_argument("--rto-min-ms", type=float, default=200.0, help="TCP minimum RTO [ms] (Linux 200)")
+    ms = Number(ge=0.0, le=60_000.0)  # [ms]
+    rl.add_argument("--delay-ms", type=ms, default=0.0,
+                    help="one-way delay per direction [ms]")
+    rl.add_argument("--jitter-ms", type=ms, default=0.0, help="uniform jitter half-width [ms]")
+    rl.add_argument("--loss", type=Number(ge=0.0, lt=1.0), default=0.0,
+                    help="loss probability per segment/datagram")
+    rl.add_argument("--rto-min-ms", type=ms, default=200.0, help="TCP minimum RTO [ms] (Linux 200)")
     rl.add_argument("--direction", choices=("both", "up", "down"), default="both",
                     help="impair both directions (default), only towards the target, or only back")
     rl.add_argument("--udp", action="store_true", help="relay UDP datagrams instead of TCP")
-    rl.add_argument("--seed", type=int, default=0)
-    rl.add_argument("--duration", type=float, help="stop after this long [s] (default: until Ctrl-C)")
+    rl.add_argument("--seed", type=SEED, default=0)
+    rl.add_argument("--duration", type=WAIT_S, help="stop after this long [s] (default: until Ctrl-C)")
     rl.set_defaults(func=_relay)
 
     sw = sub.add_parser("sweep", help="the swarm for every scheme, T_s, delay, jitter and loss")
     sw.add_argument("scenario", help="built-in scenario name or path")
     sw.add_argument("--scheme", default="sdmpc,idmpc")
-    sw.add_argument("--ts", default="0.2,0.1,0.05,0.02", help="T_s values [s]")
-    sw.add_argument("--delay-ms", default="0,5,20,50", help="one-way delays per impaired link [ms]")
-    sw.add_argument("--jitter-ms", default="0,10", help="jitter half-widths [ms]")
-    sw.add_argument("--loss", default="0,0.01", help="loss probabilities")
-    sw.add_argument("--iterations", type=int, help="IDMPC n_max (default: the fleet's)")
-    sw.add_argument("--duration", type=float, help="simulated duration per run [s] (default: 1 s of warm-up "
+    sw.add_argument("--ts", type=NumberList(ge=TS_MIN_S, le=TS_MAX_S), default="0.2,0.1,0.05,0.02",
+                    help="T_s values [s]")
+    sw.add_argument("--delay-ms", type=DELAY_MS, default="0,5,20,50",
+                    help="one-way delays per impaired link [ms]")
+    sw.add_argument("--jitter-ms", type=DELAY_MS, default="0,10",
+                    help="jitter half-widths [ms]")
+    sw.add_argument("--loss", type=NumberList(ge=0.0, lt=1.0), default="0,0.01", help="loss probabilities")
+    sw.add_argument("--iterations", type=ITERATIONS, help="IDMPC n_max (default: the fleet's)")
+    sw.add_argument("--duration", type=DURATION,
+                    help="simulated duration per run [s] (default: 1 s of warm-up "
                     "plus 200 steps, at most 11 s)")
-    sw.add_argument("--warmup-s", type=float, default=1.0,
+    sw.add_argument("--warmup-s", type=WARMUP_S, default=1.0,
                     help="leave the steps of the first S seconds (at least two) out of the step figures "
                     "(0: none; default 1)")
     sw.add_argument("--direction", choices=("up", "down", "both"), default="up",
                     help="impair what each agent sends (default; its commands too), what reaches it "
                     "(frames, plans, iterates), or both directions of its link")
-    sw.add_argument("--seed", type=int, default=0)
-    sw.add_argument("--out", type=Path, default=Path("runs/latency-sweep"))
+    sw.add_argument("--seed", type=SEED, default=0)
+    sw.add_argument("--out", type=output_path, default=Path("runs/latency-sweep"))
     sw.set_defaults(func=_sweep)
 
     rb = sub.add_parser("rebuild", help="re-derive a sweep directory's rows from its runs' steps.csv")
-    rb.add_argument("dir", type=Path, help="the sweep's --out directory")
-    rb.add_argument("--warmup-s", type=float, default=1.0, help="warm-up left out [s] (default 1)")
+    rb.add_argument("dir", type=existing_dir, help="the sweep's --out directory")
+    rb.add_argument("--warmup-s", type=WARMUP_S, default=1.0, help="warm-up left out [s] (default 1)")
     rb.set_defaults(func=_rebuild)
 
 
 # -- argument helpers ------------------------------------------------------------------------------
-def floats(text: str, flag: str, *, ge: float | None = None, gt: float | None = None) -> list[float]:
-    """Comma-separated numbers; ConfigError naming the flag otherwise."""
-    try:
-        values = [float(v) for v in str(text).split(",") if v.strip()]
-    except ValueError:
-        raise ConfigError("command line", flag, f"expected comma-separated numbers, got {text!r}") from None
-    if not values or not all(math.isfinite(v) for v in values):
-        raise ConfigError("command line", flag, f"expected finite numbers, got {text!r}")
-    if ge is not None and min(values) < ge:
-        raise ConfigError("command line", flag, f"values must be >= {ge:g}, got {text!r}")
-    if gt is not None and min(values) <= gt:
-        raise ConfigError("command line", flag, f"values must be > {gt:g}, got {text!r}")
-    return values
-
-
 def _schemes(text: str, flag: str = "--scheme") -> list[str]:
     names = [s.strip() for s in text.split(",") if s.strip()]
     bad = [s for s in names if s not in ("sdmpc", "idmpc")]
@@ -156,9 +174,9 @@ def payload_values(payload: str | None, scheme: str, horizon: int) -> int:
         m = int(payload)
     except ValueError:
         m = -1
-    if m < 0:
+    if not 0 <= m <= PAYLOAD_MAX:
         raise ConfigError("command line", "--payload",
-                          f"must be plan, iterate or a count >= 0, got {payload!r}")
+                          f"must be plan, iterate or a count in 0..{PAYLOAD_MAX}, got {payload[:40]!r}")
     return m
 
 
@@ -232,7 +250,6 @@ def _respond(args: argparse.Namespace) -> int:
     from contract.zenoh_bus import ZenohBus
     from palanquin.latency.probe import ProbeResponder
 
-    _positive(args.duration, "--duration")
     fleet = load_fleet(args.config)
     try:
         from contract import keys
@@ -240,8 +257,10 @@ def _respond(args: argparse.Namespace) -> int:
         keys.probe_ping(fleet.name, args.id)
     except ValueError as exc:
         raise ConfigError("command line", "--id", str(exc)) from None
-    with ZenohBus.open(fleet.network, Decoder(fleet.name, fleet.n, fleet.controller.horizon),
-                       listen=args.listen, connect=args.connect) as bus:
+    with zenoh_errors(*session_source(fleet, args)):
+        bus = ZenohBus.open(fleet.network, Decoder(fleet.name, fleet.n, fleet.controller.horizon),
+                            listen=args.listen, connect=args.connect)
+    with bus:
         responder = ProbeResponder(bus, args.id)
         print(f"answering probes on {responder.ping_key}", flush=True)
         try:
@@ -256,13 +275,11 @@ def _respond(args: argparse.Namespace) -> int:
 def _model(args: argparse.Namespace) -> int:
     from palanquin.latency.model import CriticalPathModel
 
-    robots = [int(n) for n in floats(args.robots, "--robots", ge=1)]
+    robots = args.robots
     schemes = _schemes(args.scheme)
-    if args.iterations < 1:
-        raise ConfigError("command line", "--iterations", f"must be >= 1, got {args.iterations}")
-    solve_s = np.array(floats(args.solve_ms, "--solve-ms", ge=0)) / 1000.0
+    solve_s = np.array(args.solve_ms) / 1000.0
     if args.hop_ms is not None:
-        hop_s = np.array(floats(args.hop_ms, "--hop-ms", ge=0)) / 1000.0
+        hop_s = np.array(args.hop_ms) / 1000.0
         source = "given"
     else:
         hop_s, source = _hops_from_probe(args.probe_json)
@@ -331,7 +348,6 @@ def _relay(args: argparse.Namespace) -> int:
         listen, target = parse_hostport(args.listen), parse_hostport(args.target)
     except ValueError as exc:
         raise ConfigError("command line", "--listen/--target", str(exc)) from None
-    _positive(args.duration, "--duration")
     none = Impairment(rto_min_ms=args.rto_min_ms)
     up = imp if args.direction in ("both", "up") else none
     down = imp if args.direction in ("both", "down") else none
@@ -360,15 +376,7 @@ def _relay(args: argparse.Namespace) -> int:
 def _sweep(args: argparse.Namespace) -> int:
     from palanquin.latency.sweep import run_sweep
 
-    ts = floats(args.ts, "--ts", gt=0)
-    delays = floats(args.delay_ms, "--delay-ms", ge=0)
-    jitters = floats(args.jitter_ms, "--jitter-ms", ge=0)
-    losses = floats(args.loss, "--loss", ge=0)
-    if max(losses) >= 1.0:
-        raise ConfigError("command line", "--loss", f"values must be < 1, got {args.loss!r}")
-    _positive(args.duration, "--duration")
-    if not (math.isfinite(args.warmup_s) and args.warmup_s >= 0):
-        raise ConfigError("command line", "--warmup-s", f"must be >= 0, got {args.warmup_s}")
+    ts, delays, jitters, losses = args.ts, args.delay_ms, args.jitter_ms, args.loss
     t0 = time.monotonic()
     rows = run_sweep(args.scenario, schemes=_schemes(args.scheme), ts_s=ts, delays_ms=delays,
                      jitters_ms=jitters, losses=losses, iterations=args.iterations, duration_s=args.duration,
@@ -388,8 +396,6 @@ def _rebuild(args: argparse.Namespace) -> int:
 
     if not (args.dir / "results.csv").is_file():
         raise ConfigError(str(args.dir), "results.csv", "no sweep results here")
-    if not (math.isfinite(args.warmup_s) and args.warmup_s >= 0):
-        raise ConfigError("command line", "--warmup-s", f"must be >= 0, got {args.warmup_s}")
     rows = rebuild(args.dir, warmup_s=args.warmup_s)
     print(f"{len(rows)} rows rebuilt in {args.dir}/results.csv")
     for line in statements(rows):

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from contract.config.loader import ConfigError
+from palanquin.commands._common import Endpoints, Number, output_path, session_source, zenoh_errors
 
 log = logging.getLogger("palanquin.localize")
 
@@ -36,23 +36,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("localize", help="overhead camera -> robot poses (Zenoh or a JSON-lines file)")
     p.add_argument("--config", required=True, type=Path, help="fleet file (marker ids, camera section)")
     p.add_argument("--source", required=True, help="camera:IDX | video:PATH | images:DIR | zenoh")
-    p.add_argument("--out", type=Path, help="offline mode: write one JSON line per frame here and exit")
+    p.add_argument("--out", type=output_path,
+                   help="offline mode: write one JSON line per frame here and exit")
     p.add_argument("--intrinsics", help="intrinsics file (default: camera.intrinsics_file)")
-    p.add_argument("--floor", help="floor calibration file (default: camera.floor_file)")
-    p.add_argument("--max-frames", type=int, help="stop after this many frames")
-    p.add_argument("--listen", action="append", help="Zenoh listen endpoint (repeatable)")
-    p.add_argument("--connect", action="append", help="Zenoh connect endpoint (repeatable)")
+    p.add_argument("--floor",
+                   help="floor calibration file (default: camera.floor_file)")
+    p.add_argument("--max-frames", type=Number(ge=1, le=10**9, integer=True),
+                   help="stop after this many frames")
+    p.add_argument("--listen", action=Endpoints, help="Zenoh listen endpoint (repeatable)")
+    p.add_argument("--connect", action=Endpoints, help="Zenoh connect endpoint (repeatable)")
     p.set_defaults(func=main)
 
 
 def main(args: argparse.Namespace) -> int:
     from contract.config.fleet import load_fleet
+    from contract.sdnotify import Notifier
     from localization.service import JsonLinesWriter, load_localizer, run
     from localization.sources import open_source
-
-    if args.max_frames is not None and args.max_frames < 1:
-        raise ConfigError("command line", "--max-frames", f"must be >= 1, got {args.max_frames}")
-    from contract.sdnotify import Notifier
 
     fleet = load_fleet(args.config)
     localizer = load_localizer(fleet, args.intrinsics, args.floor)
@@ -131,8 +131,9 @@ def _open_bus(fleet, args: argparse.Namespace):
     from contract.wire import Decoder
     from contract.zenoh_bus import ZenohBus
 
-    return ZenohBus.open(fleet.network, Decoder(fleet.name, fleet.n, fleet.controller.horizon),
-                         listen=args.listen, connect=args.connect)
+    with zenoh_errors(*session_source(fleet, args)):
+        return ZenohBus.open(fleet.network, Decoder(fleet.name, fleet.n, fleet.controller.horizon),
+                             listen=args.listen, connect=args.connect)
 
 
 def _alive(bus, fleet):

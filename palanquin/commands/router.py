@@ -26,6 +26,7 @@ import zenoh
 
 from contract.config.loader import ConfigError
 from contract.sdnotify import Notifier
+from palanquin.commands._common import Endpoints
 
 log = logging.getLogger(__name__)
 
@@ -42,7 +43,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "READY/WATCHDOG/STOPPING for systemd. SIGUSR1 stalls the loop on purpose (watchdog drill).",
     )
     p.add_argument(
-        "--listen", action="append", metavar="ENDPOINT", default=None,
+        "--listen", action=Endpoints, metavar="ENDPOINT", default=None,
         help=f"endpoint to listen on, repeatable (default: the config file's, else {DEFAULT_LISTEN[0]})",
     )
     p.add_argument(

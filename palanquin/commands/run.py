@@ -9,6 +9,7 @@ from pathlib import Path
 
 from contract.config.fleet import SCHEMES
 from contract.config.scenario import load_scenario
+from palanquin.commands._common import DURATION, ITERATIONS, check_duration, output_path
 
 log = logging.getLogger("palanquin.run")
 
@@ -17,11 +18,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run a scenario in one process (lockstep) and write its evidence")
     p.add_argument("scenario", help="built-in scenario name or path to a scenario YAML")
     p.add_argument("--scheme", choices=SCHEMES, help="override the fleet's controller scheme")
-    p.add_argument("--iterations", type=int, help="IDMPC iterations per step (n_max)")
-    p.add_argument("--duration", type=float, help="simulated duration [s] (default: the scenario's)")
+    p.add_argument("--iterations", type=ITERATIONS, help="IDMPC iterations per step (n_max)")
+    p.add_argument("--duration", type=DURATION, help="simulated duration [s] (default: the scenario's)")
     p.add_argument("--offset-free", choices=("on", "off"),
                    help="override controller.offset_free for the scheme run (the disturbance estimate)")
-    p.add_argument("--out", type=Path, help="run directory (default runs/<scenario>-<scheme>)")
+    p.add_argument("--out", type=output_path, help="run directory (default runs/<scenario>-<scheme>)")
     p.add_argument("--record", action="store_true",
                    help="also write every message of the run to DIR/run.mcap (docs/recording.md)")
     p.set_defaults(func=main)
@@ -36,10 +37,7 @@ def main(args: argparse.Namespace) -> int:
     if args.offset_free is not None:
         fleet = fleet.with_offset_free(args.offset_free == "on")
     scenario = dataclasses.replace(scenario, fleet=fleet)
-    if args.duration is not None and args.duration <= 0:
-        from contract.config.loader import ConfigError
-
-        raise ConfigError("command line", "--duration", f"must be > 0, got {args.duration}")
+    check_duration(args.duration, scenario)
     out = args.out or Path("runs") / f"{scenario.name}-{fleet.controller.scheme}"
     recording = out / "run.mcap" if args.record else None
     result = run(scenario, duration_s=args.duration, record=recording)

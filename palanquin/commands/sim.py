@@ -6,25 +6,30 @@ import argparse
 from pathlib import Path
 
 from palanquin.commands._common import (
+    DURATION,
+    TIMEOUT,
     add_mode_args,
     add_network_args,
     add_scheme_args,
+    existing_file,
     install_stop_handlers,
     load_scenario_with,
     open_bus,
+    output_path,
 )
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sim", help="run a scenario's simulated world as a Zenoh peer")
     p.add_argument("--scenario", required=True, help="built-in scenario name or path")
-    p.add_argument("--config", type=Path, help="a fleet file replacing the scenario's (same robot ids)")
+    p.add_argument("--config", type=existing_file,
+                   help="a fleet file replacing the scenario's (same robot ids)")
     add_scheme_args(p)
     add_mode_args(p, default_lockstep=True)
     add_network_args(p)
-    p.add_argument("--duration", type=float, help="simulated duration [s] (default: the scenario's)")
-    p.add_argument("--start-timeout", type=float, default=60.0, help="wait this long for all agents [s]")
-    p.add_argument("--out", type=Path, help="run directory (default runs/<scenario>-<scheme>-swarm)")
+    p.add_argument("--duration", type=DURATION, help="simulated duration [s] (default: the scenario's)")
+    p.add_argument("--start-timeout", type=TIMEOUT, default=60.0, help="wait this long for all agents [s]")
+    p.add_argument("--out", type=output_path, help="run directory (default runs/<scenario>-<scheme>-swarm)")
     p.add_argument("--with-localization", action="store_true",
                    help="publish rendered camera images (camera/cam0/image) instead of pose frames, for "
                    "`palanquin localize --source zenoh`; its calibration goes to OUT/localization/")

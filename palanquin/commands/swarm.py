@@ -14,6 +14,15 @@ import sys
 from pathlib import Path
 
 from contract.config.fleet import SCHEMES
+from palanquin.commands._common import (
+    DURATION,
+    ITERATIONS,
+    TIMEOUT,
+    TS,
+    Endpoints,
+    load_scenario_with,
+    output_path,
+)
 
 log = logging.getLogger("palanquin.swarm")
 
@@ -29,18 +38,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("scenario", help="built-in scenario name or path to a scenario YAML")
     p.add_argument("--scheme", choices=SCHEMES, help="override the fleet's controller scheme")
-    p.add_argument("--iterations", type=int, help="IDMPC iterations per step (n_max)")
+    p.add_argument("--iterations", type=ITERATIONS, help="IDMPC iterations per step (n_max)")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--lockstep", dest="lockstep", action="store_true", default=True,
                       help="the simulator advances when every command of the step has arrived (default)")
     mode.add_argument("--realtime", dest="lockstep", action="store_false", help="wall-clock steps of T_s")
-    p.add_argument("--duration", type=float, help="simulated duration [s] (default: the scenario's)")
-    p.add_argument("--ts", type=float, help="override the sampling time T_s [s]")
-    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+    p.add_argument("--duration", type=DURATION, help="simulated duration [s] (default: the scenario's)")
+    p.add_argument("--ts", type=TS, help="override the sampling time T_s [s]")
+    p.add_argument("--listen", action=Endpoints, default=[], metavar="ENDPOINT",
                    help="extra endpoint of the simulator peer for outside Zenoh clients (repeatable), "
                    "e.g. tcp/127.0.0.1:7447")
-    p.add_argument("--timeout", type=float, help="give up after this long [s] (default: from the duration)")
-    p.add_argument("--out", type=Path, help="run directory (default runs/<scenario>-<scheme>-swarm)")
+    p.add_argument("--timeout", type=TIMEOUT, help="give up after this long [s] (default: from the duration)")
+    p.add_argument("--out", type=output_path, help="run directory (default runs/<scenario>-<scheme>-swarm)")
     p.add_argument("--with-localization", action="store_true",
                    help="camera -> localization -> agents: the sim publishes rendered overhead frames "
                    "instead of poses and a `palanquin localize --source zenoh` process makes the "
@@ -59,6 +68,8 @@ def main(args: argparse.Namespace) -> int:
 
     if args.with_driver:
         args.lockstep = False  # no step index on the REST path: real time only
+    # Bad input (--duration against T_s, ...) fails here, before any process starts.
+    load_scenario_with(args, args.scenario)
     try:
         s = run_swarm(
             args.scenario, scheme=args.scheme, iterations=args.iterations, lockstep=args.lockstep,
