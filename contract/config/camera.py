@@ -120,7 +120,12 @@ def parse_camera(s: Section) -> CameraConfig:
         if value is None:
             return None
         value = s.string(name)
-        p = Path(value).expanduser()
+        if "\0" in value:
+            raise s.error(name, "must not contain a NUL character")
+        try:
+            p = Path(value).expanduser()
+        except RuntimeError as exc:  # ~user that does not exist
+            raise s.error(name, f"cannot expand {value!r:.60}: {exc}") from None
         return str(p if p.is_absolute() else base / p)
 
     cfg = CameraConfig(

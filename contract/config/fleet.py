@@ -268,7 +268,14 @@ def load_fleet(path: str | Path) -> FleetConfig:
     data = read_yaml(path)
     seen = {path.resolve()}
     while "extends" in data:
-        base_path = resolve(str(data.pop("extends")), "fleets", relative_to=path)
+        base = data.pop("extends")
+        if not isinstance(base, str) or not base:
+            raise ConfigError(str(path), "extends", f"must be a fleet file or a built-in fleet's name, "
+                              f"got {base!r:.60}")
+        try:
+            base_path = resolve(base, "fleets", relative_to=path)
+        except ConfigError as exc:
+            raise ConfigError(str(path), "extends", exc.message) from None
         if base_path.resolve() in seen:
             raise ConfigError(str(path), "extends", f"cycle through {base_path}")
         seen.add(base_path.resolve())

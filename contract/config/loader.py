@@ -74,7 +74,8 @@ class _CheckedLoader(yaml.SafeLoader):
             return super().compose_node(parent, index)
         self._depth += 1
         if self._depth > MAX_DEPTH:
-            raise _LimitsExceeded(f"nested more than {MAX_DEPTH} levels deep", event.start_mark)
+            raise _LimitsExceeded(f"nested more than {MAX_DEPTH} levels deep", event.start_mark,
+                                  ".".join(self._path))
         before = self._nodes
         self._count(1, event)
         key = index.value if isinstance(index, yaml.ScalarNode) else None  # composing a mapping's value
@@ -92,7 +93,7 @@ class _CheckedLoader(yaml.SafeLoader):
         self._nodes += n
         if self._nodes > MAX_NODES:
             raise _LimitsExceeded(f"more than {MAX_NODES} values once aliases are expanded (an alias bomb?)",
-                                  event.start_mark)
+                                  event.start_mark, ".".join(self._path))
 
     def compose_mapping_node(self, anchor: Any) -> Any:
         node = super().compose_mapping_node(anchor)
@@ -140,18 +141,24 @@ def read_yaml(path: str | Path) -> dict:
                           "save the file as UTF-8") from None
     if not text.strip():
         raise ConfigError(file, "", "the file is empty")
-    loader = _CheckedLoader(text)
+    loader = None
     try:
+        loader = _CheckedLoader(text)  # its reader refuses control characters at once
         data = loader.get_single_data()
     except _LimitsExceeded as exc:
         raise ConfigError(file, exc.key, f"{exc.message}{_where(exc.mark)}") from None
+    except yaml.reader.ReaderError as exc:
+        line = text[: exc.position].count("\n") + 1
+        raise ConfigError(file, "", f"not valid YAML: control character #x{exc.character:02x} at line "
+                          f"{line}") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         problem = getattr(exc, "problem", None)
         raise ConfigError(file, "", f"not valid YAML{_where(mark)}" + (f": {problem}" if problem else "")) \
             from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
     if data is None:
         raise ConfigError(file, "", "holds no values (only comments?)")
     if not isinstance(data, dict):

@@ -87,11 +87,10 @@ def load_scenario(name_or_path: str) -> ScenarioConfig:
     description = s.string("description") if s.has("description") else ""
     fleet_ref = s.string("fleet")
     try:
-        fleet = load_fleet(resolve(fleet_ref, "fleets", relative_to=path))
-    except ConfigError as exc:
-        if exc.key == "" and exc.file == fleet_ref:
-            raise s.error("fleet", exc.message) from None
-        raise
+        fleet_path = resolve(fleet_ref, "fleets", relative_to=path)
+    except ConfigError as exc:  # no such file: this file's key is wrong
+        raise s.error("fleet", exc.message) from None
+    fleet = load_fleet(fleet_path)  # errors inside name the fleet file
     start = _parse_start(s.section("start"), fleet)
     reference = _parse_reference(s.section("reference"), fleet)
     duration = s.number("duration_s", gt=0.0, le=DURATION_MAX_S)

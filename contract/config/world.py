@@ -38,7 +38,7 @@ from contract.config.loader import Section, as_vector
 
 COORD_MAX_M = 1.0e4  # |x|, |y| of a world point [m] (as contract.config.scenario.COORD_MAX_M)
 OBSTACLES_MAX = 1000  # obstacles of one world
-VERTICES_MAX = 1000  # vertices of one polygon: the self-intersection check is O(k^2)
+VERTICES_MAX = 100  # vertices of one polygon: the self-intersection check is O(k^2) (walls are 4)
 SEED_MAX = 2**32 - 1  # numpy seeds
 
 

@@ -117,9 +117,18 @@ class Endpoints(argparse.Action):
         setattr(namespace, self.dest, [*items, values])
 
 
+def _path(text: str) -> Path:
+    if not str(text).strip() or "\0" in text:
+        raise argparse.ArgumentTypeError(f"must be a path, got {text[:60]!r}")
+    try:
+        return Path(text).expanduser()
+    except RuntimeError as exc:  # ~user that does not exist
+        raise argparse.ArgumentTypeError(f"cannot expand {text[:60]!r}: {exc}") from None
+
+
 def existing_file(text: str) -> Path:
     """``type=`` for a file that must exist (it is read)."""
-    path = Path(text).expanduser()
+    path = _path(text)
     if not path.is_file():
         raise argparse.ArgumentTypeError(f"{'is a directory' if path.is_dir() else 'no such file'}: {text!r}")
     return path
@@ -127,7 +136,7 @@ def existing_file(text: str) -> Path:
 
 def existing_dir(text: str) -> Path:
     """``type=`` for a folder that must exist (it is read)."""
-    path = Path(text).expanduser()
+    path = _path(text)
     if not path.is_dir():
         raise argparse.ArgumentTypeError(f"no such folder: {text!r}")
     return path
@@ -136,9 +145,7 @@ def existing_dir(text: str) -> Path:
 def output_path(text: str) -> Path:
     """``type=`` for a file or folder to write: its nearest existing ancestor must be a writable
     folder, and the path itself must not be an existing file where a folder is made (or back)."""
-    path = Path(text).expanduser()
-    if not str(text).strip():
-        raise argparse.ArgumentTypeError("must be a path, got ''")
+    path = _path(text)
     parent = path.absolute()
     while not parent.exists() and parent != parent.parent:
         parent = parent.parent

@@ -29,7 +29,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from agent import service
     from contract.config.fleet import load_fleet
     from palanquin.commands._common import install_stop_handlers
 
@@ -38,6 +37,8 @@ def main(args: argparse.Namespace) -> int:
     else:
         fleet = scheme_overrides(load_fleet(args.config), args)
     fleet.index(args.robot)  # a ConfigError naming the fleet file if the id is unknown
+
+    from agent import service  # after the checks: a bad input is reported at once
     stop = install_stop_handlers()
     with open_bus(fleet, args) as bus:
         return service.main(fleet, args.robot, bus, lockstep=args.lockstep, stop=stop,

@@ -39,12 +39,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def solve(args: argparse.Namespace) -> int:
-    from benchmarks.bench_solve import bench_solve, format_table
-
     horizons = tuple(args.horizon or (10, 20, 30))
     if 2 * args.robots * max(horizons) > DENSE_QP_MAX:  # as controller.horizon in a fleet file
         raise CommandLineError("--horizon", f"2 N H must be <= {DENSE_QP_MAX} (the dense IDMPC QP), got "
                                f"2 x {args.robots} x {max(horizons)}")
+    from benchmarks.bench_solve import bench_solve, format_table
     result = bench_solve(args.robots, horizons, args.samples)
     print(json.dumps(result, indent=2) if args.json else format_table(result))
     return 0

@@ -27,14 +27,22 @@ from pathlib import Path
 
 import numpy as np
 
-from palanquin.commands._common import Endpoints, Number, output_path, session_source, zenoh_errors
+from palanquin.commands._common import (
+    Endpoints,
+    Number,
+    existing_file,
+    output_path,
+    session_source,
+    zenoh_errors,
+)
 
 log = logging.getLogger("palanquin.localize")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("localize", help="overhead camera -> robot poses (Zenoh or a JSON-lines file)")
-    p.add_argument("--config", required=True, type=Path, help="fleet file (marker ids, camera section)")
+    p.add_argument("--config", required=True, type=existing_file,
+                   help="fleet file (marker ids, camera section)")
     p.add_argument("--source", required=True, help="camera:IDX | video:PATH | images:DIR | zenoh")
     p.add_argument("--out", type=output_path,
                    help="offline mode: write one JSON line per frame here and exit")

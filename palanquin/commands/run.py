@@ -29,15 +29,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from palanquin.evidence import write_run
-    from palanquin.runner import run
-
     scenario = load_scenario(args.scenario)
     fleet = scenario.fleet.with_scheme(args.scheme, args.iterations)
     if args.offset_free is not None:
         fleet = fleet.with_offset_free(args.offset_free == "on")
     scenario = dataclasses.replace(scenario, fleet=fleet)
     check_duration(args.duration, scenario)
+
+    from palanquin.evidence import write_run  # after the checks: a bad input is reported at once
+    from palanquin.runner import run
     out = args.out or Path("runs") / f"{scenario.name}-{fleet.controller.scheme}"
     recording = out / "run.mcap" if args.record else None
     result = run(scenario, duration_s=args.duration, record=recording)
