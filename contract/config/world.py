@@ -209,7 +209,8 @@ def parse_physics(s: Section, robot_ids: tuple[str, ...] = ()) -> PhysicsConfig:
         forces[str(rid)] = ext.vector(rid, length=2, limit=1.0e4)  # [N]: a push on a 20 kg robot
     ext.done()
     cfg = PhysicsConfig(
-        dt_s=s.number("dt_s", d.dt_s, gt=0.0, le=0.05),
+        # >= 0.1 ms: at most 200 physics steps per 20 ms velocity-loop period
+        dt_s=s.number("dt_s", d.dt_s, gt=0.0, ge=1.0e-4, le=0.05),
         contact_update_m=s.number("contact_update_m", d.contact_update_m, ge=0.0, le=1.0),
         gravity_m_s2=s.number("gravity_m_s2", d.gravity_m_s2, gt=0.0, le=100.0),  # 10 g
         external_force_n=forces,

@@ -25,8 +25,7 @@ from contract.config.scenario import DURATION_MAX_S, ScenarioConfig, duration_pr
 
 # Ranges of command-line values that the configuration does not already bound.
 WAIT_MAX_S = 86_400.0  # timeouts and measurement durations [s]: a day
-COUNT_MAX = 1_000_000  # samples, repeats, frames
-SEED_MAX = 2**32 - 1
+SEED_MAX = 2**32 - 1  # numpy's seeds
 
 
 class CommandLineError(ConfigError):
@@ -84,8 +83,13 @@ class Number:
         for bound, ok, word in ((self.gt, lambda b: value > b, ">"), (self.ge, lambda b: value >= b, ">="),
                                 (self.lt, lambda b: value < b, "<"), (self.le, lambda b: value <= b, "<=")):
             if bound is not None and not ok(bound):
-                raise argparse.ArgumentTypeError(f"must be {word} {bound:g}, got {value:g}")
+                raise argparse.ArgumentTypeError(f"must be {word} {_fmt(bound)}, got {_fmt(value)}")
         return value
+
+
+def _fmt(x: float) -> str:
+    """4294967295 as such, 0.01 as 0.01, 1e+12 as 1e+12."""
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e15 else f"{x:g}"
 
 
 class NumberList(Number):

@@ -24,7 +24,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.set_defaults(func=solve)
     m = what.add_parser("sim", help="the plate simulator alone: real-time factor")
     m.add_argument("--robots", type=ROBOTS, default=5)
-    m.add_argument("--dt", type=Number(gt=0.0, le=0.05), default=0.002,
+    m.add_argument("--dt", type=Number(gt=0.0, ge=1.0e-4, le=0.05), default=0.002,
                    help="physics step [s] (as physics.dt_s)")
     m.add_argument("--duration", type=DURATION, default=20.0, help="simulated time per repeat [s]")
     m.add_argument("--repeats", type=REPEATS, default=3)
