@@ -160,6 +160,14 @@ def output_path(text: str) -> Path:
     return path
 
 
+def output_dir(text: str) -> Path:
+    """``type=`` for a folder to write (a run directory): as :func:`output_path`, and not a file."""
+    path = output_path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a file, not a folder")
+    return path
+
+
 def check_duration(duration_s: float | None, scenario: ScenarioConfig) -> None:
     """``--duration`` against the scenario's (possibly overridden) T_s: >= one step, <= the step bound."""
     duration = scenario.duration_s if duration_s is None else duration_s

@@ -12,12 +12,12 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-from palanquin.commands._common import output_path
+from palanquin.commands._common import output_dir
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="the swarm carrying the plate, and both schemes side by side")
-    p.add_argument("--out", type=output_path, default=Path("runs/demo"), help="where the runs go")
+    p.add_argument("--out", type=output_dir, default=Path("runs/demo"), help="where the runs go")
     p.add_argument("--scheme", default="sdmpc", choices=("sdmpc", "idmpc"), help="the swarm's scheme")
     p.set_defaults(func=main)
 

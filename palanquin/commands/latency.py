@@ -33,6 +33,7 @@ from palanquin.commands._common import (
     NumberList,
     existing_dir,
     existing_file,
+    output_dir,
     output_path,
     session_source,
     zenoh_errors,
@@ -133,7 +134,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     help="impair what each agent sends (default; its commands too), what reaches it "
                     "(frames, plans, iterates), or both directions of its link")
     sw.add_argument("--seed", type=SEED, default=0)
-    sw.add_argument("--out", type=output_path, default=Path("runs/latency-sweep"))
+    sw.add_argument("--out", type=output_dir, default=Path("runs/latency-sweep"))
     sw.set_defaults(func=_sweep)
 
     rb = sub.add_parser("rebuild", help="re-derive a sweep directory's rows from its runs' steps.csv")

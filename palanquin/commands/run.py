@@ -9,7 +9,7 @@ from pathlib import Path
 
 from contract.config.fleet import SCHEMES
 from contract.config.scenario import load_scenario
-from palanquin.commands._common import DURATION, ITERATIONS, check_duration, output_path
+from palanquin.commands._common import DURATION, ITERATIONS, check_duration, output_dir
 
 log = logging.getLogger("palanquin.run")
 
@@ -22,7 +22,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=DURATION, help="simulated duration [s] (default: the scenario's)")
     p.add_argument("--offset-free", choices=("on", "off"),
                    help="override controller.offset_free for the scheme run (the disturbance estimate)")
-    p.add_argument("--out", type=output_path, help="run directory (default runs/<scenario>-<scheme>)")
+    p.add_argument("--out", type=output_dir, help="run directory (default runs/<scenario>-<scheme>)")
     p.add_argument("--record", action="store_true",
                    help="also write every message of the run to DIR/run.mcap (docs/recording.md)")
     p.set_defaults(func=main)

@@ -15,7 +15,7 @@ from palanquin.commands._common import (
     install_stop_handlers,
     load_scenario_with,
     open_bus,
-    output_path,
+    output_dir,
 )
 
 
@@ -29,7 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_network_args(p)
     p.add_argument("--duration", type=DURATION, help="simulated duration [s] (default: the scenario's)")
     p.add_argument("--start-timeout", type=TIMEOUT, default=60.0, help="wait this long for all agents [s]")
-    p.add_argument("--out", type=output_path, help="run directory (default runs/<scenario>-<scheme>-swarm)")
+    p.add_argument("--out", type=output_dir, help="run directory (default runs/<scenario>-<scheme>-swarm)")
     p.add_argument("--with-localization", action="store_true",
                    help="publish rendered camera images (camera/cam0/image) instead of pose frames, for "
                    "`palanquin localize --source zenoh`; its calibration goes to OUT/localization/")

@@ -21,7 +21,7 @@ from palanquin.commands._common import (
     TS,
     Endpoints,
     load_scenario_with,
-    output_path,
+    output_dir,
 )
 
 log = logging.getLogger("palanquin.swarm")
@@ -49,7 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="extra endpoint of the simulator peer for outside Zenoh clients (repeatable), "
                    "e.g. tcp/127.0.0.1:7447")
     p.add_argument("--timeout", type=TIMEOUT, help="give up after this long [s] (default: from the duration)")
-    p.add_argument("--out", type=output_path, help="run directory (default runs/<scenario>-<scheme>-swarm)")
+    p.add_argument("--out", type=output_dir, help="run directory (default runs/<scenario>-<scheme>-swarm)")
     p.add_argument("--with-localization", action="store_true",
                    help="camera -> localization -> agents: the sim publishes rendered overhead frames "
                    "instead of poses and a `palanquin localize --source zenoh` process makes the "
