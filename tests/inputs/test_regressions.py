@@ -119,6 +119,10 @@ CASES: list[tuple[str, Callable[[Files], None], list[str], str]] = [
      RUN, "FLEET: larger than 1024 KiB"),
     ("scenario name that is a path", lambda f: _set(f.scenario, "scenario", "../../elsewhere"),
      RUN, "SCENARIO: scenario: must be 1-64 letters"),
+    ("run --out an existing file", lambda f: (f.tmp / "afile").write_text("x"),
+     ["run", "SCENARIO", "--out", "AFILE"], "command line: --out: 'AFILE' is a file, not a folder"),
+    ("physics step of 1 ns", lambda f: _set(f.scenario, "physics", {"dt_s": 1e-9}),
+     RUN, "SCENARIO: physics.dt_s: must be >= 0.0001"),
     ("a client without an endpoint", lambda f: None,
      ["agent", "--scenario", "SCENARIO", "--robot", "r1", "--mode", "client"],
      "command line: --mode: a client must connect to at least one endpoint"),
@@ -131,7 +135,7 @@ def test_issue_inputs_exit_2_with_file_key_and_reason(tmp_path, what, change, ar
     change(files)
     files.write()
     names = {"FLEET": str(files.fleet_path), "SCENARIO": str(files.scenario_path),
-             "OUT": str(tmp_path / "out")}
+             "OUT": str(tmp_path / "out"), "AFILE": str(tmp_path / "afile")}
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
         code = cli.main([names.get(a, a) for a in argv])
