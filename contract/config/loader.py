@@ -70,6 +70,9 @@ class _CheckedLoader(yaml.SafeLoader):
     def compose_node(self, parent: Any, index: Any) -> Any:
         event = self.peek_event()
         if isinstance(event, yaml.AliasEvent):
+            if event.anchor in self.anchors and event.anchor not in self._sizes:
+                raise _LimitsExceeded(f"alias *{event.anchor} inside its own anchor (a structure that "
+                                      "contains itself)", event.start_mark, ".".join(self._path))
             self._count(self._sizes.get(event.anchor, 1), event)
             return super().compose_node(parent, index)
         self._depth += 1

@@ -109,6 +109,8 @@ def raw_mutation(text: str, kind: str, data: bytes = b"") -> bytes:
         lines = ['l0: &l0 ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]']
         lines += [f"l{i}: &l{i} [{', '.join([f'*l{i - 1}'] * 9)}]" for i in range(1, 10)]
         return (text + "\n" + "\n".join(lines) + "\n").encode()
+    if kind == "recursive":  # an anchor that contains its own alias
+        return (text + "\nloop: &loop {again: *loop}\n").encode()
     if kind == "control-char":  # a BEL pasted from a terminal
         return (text + "\nnote: ring\x07\n").encode()
     if kind == "deep-text":
@@ -117,7 +119,8 @@ def raw_mutation(text: str, kind: str, data: bytes = b"") -> bytes:
 
 
 RAW = ("latin-1", "utf-16", "random", "truncated-utf8", "empty", "comment", "top-list", "top-scalar",
-       "duplicate", "bomb", "control-char", "deep-text")
+       "duplicate", "bomb", "recursive", "control-char",
+       "deep-text")
 
 
 _DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)

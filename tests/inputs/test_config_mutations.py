@@ -95,7 +95,7 @@ def test_files_in_another_encoding_or_shape_are_rejected_by_name(source: Path, k
         if kind != "random":  # random bytes may, rarely, be a valid YAML mapping of nothing useful
             assert exc is not None, kind
         if exc is not None:
-            check_config_error(exc, file, needs_key=kind in ("duplicate", "bomb", "deep-text"))
+            check_config_error(exc, file, needs_key=kind in ("duplicate", "bomb", "recursive", "deep-text"))
 
 
 # -- the real command line, a few of the same mutations (each ~0.6 s) ---------------------------------

@@ -77,6 +77,8 @@ CASES: list[tuple[str, Callable[[Files], None], list[str], str]] = [
      RUN, "FLEET: controller.horizon: 2 N H must be <= 1000"),
     ("billion laughs", lambda f: setattr(f, "fleet_bytes", raw_mutation(_text(f.fleet), "bomb")),
      RUN, "aliases are expanded (an alias bomb?)"),
+    ("an anchor containing its own alias", lambda f: setattr(f, "fleet_bytes", raw_mutation(
+        _text(f.fleet), "recursive")), RUN, "FLEET: loop: alias *loop inside its own anchor"),
     ("duplicate key", lambda f: setattr(f, "fleet_bytes", (_text(f.fleet) + "fleet: again\n").encode()),
      RUN, "FLEET: fleet: duplicate key (first at line 1)"),
     ("empty file", lambda f: setattr(f, "fleet_bytes", b""), RUN, "FLEET: the file is empty"),
