@@ -35,14 +35,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def parse(argv: list[str] | None = None) -> argparse.Namespace:
-    """The parsed command line; :class:`CommandLineError` for a bad one (``--help`` still exits 0)."""
-    return build_parser().parse_args(argv)
+def parse(argv: list[str] | None = None, parser: argparse.ArgumentParser | None = None) -> argparse.Namespace:
+    """The parsed command line; :class:`CommandLineError` for a bad one (``--help`` still exits 0).
+    ``parser``: one from :func:`build_parser` to reuse (it is not changed by parsing)."""
+    return (parser or build_parser()).parse_args(argv)
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, parser: argparse.ArgumentParser | None = None) -> int:
     try:
-        args = parse(argv)
+        args = parse(argv, parser)
     except CommandLineError as exc:
         print(f"{exc.usage}palanquin: {exc}", file=sys.stderr)
         return EXIT_CONFIG

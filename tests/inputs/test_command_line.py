@@ -96,7 +96,7 @@ def _rejected(argv: list[str], option: str) -> None:
     assert info.value.message.strip()
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
-        assert cli.main(argv) == 2
+        assert cli.main(argv, PARSER) == 2
     assert f"palanquin: command line: {info.value.key}: " in err.getvalue()
     assert "Traceback" not in err.getvalue()
 

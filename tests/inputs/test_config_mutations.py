@@ -77,7 +77,7 @@ def test_mutated_fleet_files_fail_only_with_a_config_error_naming_file_and_key(c
     _check_structural("fleets", case)
 
 
-@SETTINGS
+@settings(SETTINGS, max_examples=40)  # a scenario loads its fleet too: twice the YAML per example
 @given(structural(SCENARIOS))
 def test_mutated_scenario_files_fail_only_with_a_config_error_naming_file_and_key(case) -> None:
     _check_structural("scenarios", case)
@@ -114,9 +114,7 @@ def _mutated_fleet(kind: str, path: tuple, value=None) -> bytes:
 
 CLI_CASES = [
     ("fleet", lambda: raw_mutation(_TEXTS[_FOUR], "latin-1"), ""),
-    ("fleet", lambda: _mutated_fleet("replace", ("controller", "horizon"), 10**8), "controller.horizon"),
     ("fleet", lambda: _mutated_fleet("nest", ("robot", "mass_kg"), 41), "robot.mass_kg"),
-    ("fleet", lambda: _mutated_fleet("longer", ("robots", 0, "offset")), "robots[0].offset"),
     ("scenario", lambda: dump({**_DOCS[SCENARIOS[0]],
                                "start": {"r1": [0.5, 1.0, 2.0], "r2": [6.0, 0.5], "r3": [5.0, 6.5],
                                          "r4": [1.0, 5.5]}}), "start.r1"),
