@@ -80,9 +80,14 @@ class Number:
         return value
 
     def check(self, value: float | int) -> float | int:
+        """The value, or ArgumentTypeError: ``must be > 0``, ``must be >= 1``, ``must be in 0..65535``."""
         for bound, ok, word in ((self.gt, lambda b: value > b, ">"), (self.ge, lambda b: value >= b, ">="),
                                 (self.lt, lambda b: value < b, "<"), (self.le, lambda b: value <= b, "<=")):
             if bound is not None and not ok(bound):
+                if word in ("<", "<=") and self.ge is not None:  # a closed range: say both ends
+                    raise argparse.ArgumentTypeError(f"must be in {_fmt(self.ge)}..{_fmt(bound)}"
+                                                     + (" (excluded)" if word == "<" else "")
+                                                     + f", got {_fmt(value)}")
                 raise argparse.ArgumentTypeError(f"must be {word} {_fmt(bound)}, got {_fmt(value)}")
         return value
 

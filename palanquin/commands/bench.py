@@ -33,8 +33,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     n.add_argument("--repeats", type=REPEATS, default=20)
     n.set_defaults(func=navigation)
     r = what.add_parser("recording", help="the swarm's step time with and without `palanquin record`")
-    r.add_argument("--duration", type=float, default=20.0, help="seconds per run (real time)")
-    r.add_argument("--pairs", type=int, default=2, help="runs without and with recording, alternating")
+    r.add_argument("--duration", type=Number(gt=0.0, le=3600.0), default=20.0,
+                   help="seconds per run (real time)")
+    r.add_argument("--pairs", type=Number(ge=1, le=100, integer=True), default=2,
+                   help="runs without and with recording, alternating")
     r.set_defaults(func=recording)
 
 

@@ -8,7 +8,7 @@ import logging
 import os
 from pathlib import Path
 
-from palanquin.commands._common import add_network_args, add_scheme_args
+from palanquin.commands._common import add_network_args, add_scheme_args, output_path
 
 log = logging.getLogger("palanquin.record")
 
@@ -41,7 +41,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                        "travelled, plus Foxglove channels derived from them, into an MCAP file; SIGINT or "
                        "SIGTERM closes the file completely. See docs/recording.md.")
     add_fleet_args(p)
-    p.add_argument("--out", type=Path, required=True, help="the MCAP file to write (replaced if it exists)")
+    p.add_argument("--out", type=output_path, required=True,
+                   help="the MCAP file to write (replaced if it exists)")
     p.set_defaults(func=main)
 
 

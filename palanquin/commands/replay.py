@@ -7,7 +7,10 @@ import json
 import sys
 from pathlib import Path
 
+from palanquin.commands._common import TIMEOUT, Number, output_path
 from palanquin.commands.record import add_fleet_args
+
+SPEED = Number(gt=0.0, le=1000.0)  # times the recorded timing
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -23,18 +26,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     mode.add_argument("--lockstep", action="store_true",
                       help="before each pose frame, wait for the previous step's commands of every robot "
                       "whose commands are not replayed")
-    mode.add_argument("--speed", type=float, default=1.0, help="recorded timing, this many times faster")
+    mode.add_argument("--speed", type=SPEED, default=1.0, help="recorded timing, this many times faster")
     p.add_argument("--only", action="append", default=[], metavar="KEYEXPR",
                    help="replay only keys matching (repeatable), e.g. 'palanquin/lab/pose'")
     p.add_argument("--exclude", action="append", default=[], metavar="KEYEXPR", help="leave these keys out")
     p.add_argument("--for-agents", action="store_true",
                    help="leave out what agents sent (plans, iterates, commands, telemetry, the navigator's "
                    "reference, path and map): fresh agents connected to us send their own")
-    p.add_argument("--report", type=Path, help="write the figures and the plan comparison (JSON) here")
+    p.add_argument("--report", type=output_path, help="write the figures and the plan comparison (JSON) here")
     p.add_argument("--wait-for", action="append", default=[], metavar="ROLE/ID",
                    help="wait for this liveliness token before the first message (repeatable), e.g. "
                    "tool/recorder; in --lockstep the agents under test are waited for anyway")
-    p.add_argument("--start-timeout", type=float, default=60.0,
+    p.add_argument("--start-timeout", type=TIMEOUT, default=60.0,
                    help="lockstep: wait this long for the agents [s]")
     p.set_defaults(func=main)
 

@@ -6,7 +6,9 @@ import argparse
 import os
 from pathlib import Path
 
+from palanquin.commands._common import Number
 from palanquin.commands.record import add_fleet_args
+from palanquin.commands.replay import SPEED
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -20,9 +22,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_fleet_args(p)
     p.add_argument("--host", default="127.0.0.1",
                    help="address to serve on (default loopback; 0.0.0.0 serves the lab network)")
-    p.add_argument("--port", type=int,
+    p.add_argument("--port", type=Number(ge=0, le=65535, integer=True),
                    help="WebSocket port (default: the fleet's recording.view_port; 0: any)")
-    p.add_argument("--speed", type=float, default=1.0, help="with FILE: play this many times faster")
+    p.add_argument("--speed", type=SPEED, default=1.0, help="with FILE: play this many times faster")
     p.add_argument("--loop", action="store_true", help="with FILE: play it again and again")
     p.set_defaults(func=main)
 

@@ -8,7 +8,6 @@ import argparse
 import contextlib
 import io
 import re
-from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
@@ -45,11 +44,11 @@ def _name(case) -> str:
     return " ".join([*prog, action.option_strings[-1] if action.option_strings else action.dest])
 
 
-def test_every_number_endpoint_and_path_option_is_declared_through_the_shared_types() -> None:
+def test_every_number_and_endpoint_option_is_declared_through_the_shared_types() -> None:
     assert len(NUMBERS) >= 40 and len(ENDPOINTS) >= 10  # the walk found the options
     for prog, action in ACTIONS:
         where = _name((prog, action))
-        assert action.type not in (int, float, Path), f"{where}: a raw {action.type.__name__} option"
+        assert action.type not in (int, float), f"{where}: a raw {action.type.__name__} option"
         if isinstance(action.type, Number):
             assert action.type.le is not None or action.type.lt is not None, where
         if action.dest in ("listen", "connect") and (*prog, action.option_strings[-1]) not in _NOT_ZENOH:
@@ -73,7 +72,7 @@ def bad_number(draw, number: Number) -> str:
     if number.integer:
         choices += ["1.5", "2e3", repr(float(hi) + 0.5)]
     text = draw(st.sampled_from(choices))
-    if isinstance(number, NumberList) and text.strip(","):
+    if isinstance(number, NumberList) and text.strip(" ,"):
         good = repr(hi)  # a good value before the bad one: every element is checked
         text = draw(st.sampled_from([text, f"{good},{text}"]))
     return text

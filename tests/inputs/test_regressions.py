@@ -101,7 +101,7 @@ CASES: list[tuple[str, Callable[[Files], None], list[str], str]] = [
      ["agent", "--config", "FLEET", "--robot", "r1"],
      "FLEET: network.connect[0]: port must be a number 0-65535"),
     ("run --iterations 1000000", lambda f: None, ["run", "SCENARIO", "--iterations", "1000000"],
-     "command line: --iterations: must be <= 20"),
+     "command line: --iterations: must be in 1..20, got 1000000"),
     ("sim --ts nan", lambda f: None, ["sim", "--scenario", "SCENARIO", "--ts", "nan"],
      "command line: --ts: must be finite"),
     ("obstacle of 200 vertices", lambda f: _set(f.scenario, "world", {"obstacles": [
