@@ -1,8 +1,17 @@
 """The bus interface (:mod:`contract.bus`) over a Zenoh session.
 
-- Hot traffic (pose frames, plans, iterates, commands) is published with
-  ``CongestionControl.DROP``, ``Priority.REAL_TIME`` and ``express=True`` (no batching);
-  everything else with DROP at ``Priority.DATA``. BLOCK is never used: it closes the whole
+- Hot traffic (pose frames, plans, iterates, references, commands) is published with
+  ``CongestionControl.DROP``, ``Priority.REAL_TIME`` and ``express=True`` (no batching), and
+  with ``network.hot_reliability`` (best-effort by default); everything else (missions, paths,
+  maps, operator commands, telemetry) RELIABLE at ``Priority.DATA``. Zenoh sends each message on
+  the link whose reliability fits. On a ``udp/host:port?rel=1;mixed_rel=1`` endpoint
+  (:data:`contract.config.network.MIXED_RELIABILITY`; ``quic/`` with TLS) one QUIC connection
+  carries both: reliable messages on a stream, best-effort ones as datagrams, so a lost datagram
+  costs that one message and nothing waits behind it. With ``network.max_links`` >= 2 on both
+  ends, a plain ``udp/`` link beside a ``tcp/`` one splits the same way (measured:
+  tests/latency/test_lossy.py), but only between peers or routers (a client keeps one link) and
+  with a start-up race (declarations sent before the TCP link is up go over UDP and may be
+  lost). With a TCP link alone everything goes over it, as before. BLOCK is never used: it closes the whole
   transport after 5 s of blocking (notes/zenoh.md).
 - Subscriber callbacks run on Zenoh's thread and only copy the payload bytes into the
   subscription's queue and wake the waiting loop; decoding happens in the caller's loop.
@@ -27,7 +36,7 @@ import zenoh
 
 from contract import keys
 from contract.bus import AliveWatch, Bus, Subscription, Token
-from contract.config.network import NetworkConfig
+from contract.config.network import RELIABILITIES, NetworkConfig
 from contract.wire import HOT_TYPES, Decoder, MsgType
 
 
@@ -54,7 +63,14 @@ def zenoh_config(
     listen = list(net.listen if listen is None else listen)
     if listen:  # none given: Zenoh's default (a peer listens on an ephemeral port, so peers can mesh)
         conf.insert_json5("listen/endpoints", json.dumps(listen))
-    conf.insert_json5("connect/endpoints", json.dumps(list(net.connect if connect is None else connect)))
+    connect = list(net.connect if connect is None else connect)
+    conf.insert_json5("connect/endpoints", json.dumps(connect))
+    if (mode or net.mode) == "client" and net.connect_timeout_s > 0 and any(
+            e.startswith(("udp/", "quic/")) for e in connect):
+        # a lost handshake datagram must not end the client: retry within connect_timeout_s
+        conf.insert_json5("connect/timeout_ms", json.dumps(int(round(net.connect_timeout_s * 1000.0))))
+        conf.insert_json5("connect/retry", json.dumps({"period_init_ms": 250, "period_max_ms": 1000,
+                                                        "period_increase_factor": 2}))
     conf.insert_json5("transport/link/tx/lease", json.dumps(int(round(net.lease_s * 1000.0))))
     # DROP congestion control, but not on the first full queue: bursts of one step's messages
     # (N plans, N commands) were lost with Zenoh's defaults (2 batches, 1 ms) on loopback.
@@ -64,6 +80,9 @@ def zenoh_config(
     conf.insert_json5(
         f"{queue}/congestion_control/drop/wait_before_drop", json.dumps(int(round(net.drop_wait_s * 1e6)))
     )
+    # One link per reliability class (notes/zenoh.md, "UDP, link choice"): both peers need >= 2.
+    conf.insert_json5("transport/unicast/max_links", json.dumps(int(net.max_links)))
+    conf.insert_json5("transport/shared_memory/enabled", json.dumps(bool(net.shared_memory)))
     if net.namespace:
         conf.insert_json5("namespace", json.dumps(net.namespace))
     return conf
@@ -88,14 +107,21 @@ class ZenohBus(Bus):
         Default depth of queued subscriptions.
     owns_session : bool
         Close the session in :meth:`close` (True when made by :meth:`open`).
+    hot_reliability : {"best_effort", "reliable"}
+        Zenoh reliability of the hot keys' publishers (``network.hot_reliability``).
     """
 
     def __init__(
-        self, session: zenoh.Session, decoder: Decoder, *, queue_depth: int = 64, owns_session: bool = False
+        self, session: zenoh.Session, decoder: Decoder, *, queue_depth: int = 64, owns_session: bool = False,
+        hot_reliability: str = "best_effort",
     ) -> None:
+        if hot_reliability not in RELIABILITIES:
+            raise ValueError(f"hot_reliability: must be one of {', '.join(RELIABILITIES)}, got {hot_reliability!r}")
         super().__init__(decoder, queue_depth)
         self.session = session
         self.owns_session = owns_session
+        self.hot_reliability = (zenoh.Reliability.BEST_EFFORT if hot_reliability == "best_effort"
+                                else zenoh.Reliability.RELIABLE)
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._handles: dict[int, object] = {}  # id(sub or watch) -> zenoh subscriber
         self._tokens: list[_ZenohToken] = []
@@ -114,7 +140,8 @@ class ZenohBus(Bus):
     ) -> ZenohBus:
         """Open a session from the network section (see :func:`zenoh_config`) and own it."""
         session = zenoh.open(zenoh_config(net, mode=mode, listen=listen, connect=connect))
-        return cls(session, decoder, queue_depth=net.queue_depth, owns_session=True)
+        return cls(session, decoder, queue_depth=net.queue_depth, owns_session=True,
+                   hot_reliability=net.hot_reliability)
 
     # -- clocks --------------------------------------------------------------------------
     def now_s(self) -> float:
@@ -138,6 +165,7 @@ class ZenohBus(Bus):
                 congestion_control=zenoh.CongestionControl.DROP,
                 priority=zenoh.Priority.REAL_TIME if hot else zenoh.Priority.DATA,
                 express=hot,
+                reliability=self.hot_reliability if hot else zenoh.Reliability.RELIABLE,
             )
             self._publishers[key] = pub
         pub.put(data)

@@ -49,7 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from contract import keys
-from contract.config.network import _ENDPOINT
+from contract.config.network import _ENDPOINT, MIXED_RELIABILITY
 from contract.config.scenario import ScenarioConfig
 from contract.messages import Command, PoseFrame, Telemetry
 
@@ -109,6 +109,13 @@ class SwarmInterrupted(SwarmError):
 def free_port(host: str = "127.0.0.1") -> int:
     """A TCP port that was free a moment ago (bind to port 0, read it, release it)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def free_udp_port(host: str = "127.0.0.1") -> int:
+    """A UDP port that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind((host, 0))
         return int(s.getsockname()[1])
 
@@ -575,6 +582,7 @@ def run_swarm(
     with_localization: bool = False,
     with_driver: bool = False,
     record: bool = False,
+    udp: bool = False,
 ) -> dict:
     """Run a scenario as a swarm of processes and return the run's summary (as in summary.json).
 
@@ -592,7 +600,12 @@ def run_swarm(
         Extra endpoints the sim listens on, for outside Zenoh clients (``tcp/127.0.0.1:7447``).
     connect_via : callable, optional
         ``endpoint -> endpoint``, called once per agent in fleet order with the sim's
-        endpoint; the agent connects to what it returns (an impairment relay).
+        endpoint (and, with ``udp``, once more with its UDP endpoint); the agent connects to
+        what it returns (an impairment relay).
+    udp : bool
+        The sim also listens on a mixed-reliability ``udp/...?rel=1;mixed_rel=1`` endpoint and
+        the agents connect to that one instead of the TCP one: reliable keys on a QUIC stream,
+        the hot keys' best-effort messages as datagrams (docs/results.md, "Lossy links").
     out : path, optional
         The run directory (default ``runs/<scenario>-<scheme>-swarm``); logs in ``out/logs``.
     extra_agent_args, extra_sim_args : sequence of str
@@ -639,6 +652,8 @@ def run_swarm(
         extra_agent_args=extra_agent_args, with_localization=with_localization, with_driver=with_driver,
         record=record,
     )
+    if udp:
+        listen = (*listen, f"udp/127.0.0.1:{free_udp_port()}{MIXED_RELIABILITY}")
     duration = duration_s or scenario.duration_s
     if timeout_s is None:
         timeout_s = 60.0 + (4.0 if lockstep else 1.0) * duration
@@ -651,7 +666,7 @@ def run_swarm(
     with stop:  # a second Ctrl-C while stopping only sets the flag again: the stop completes
         try:
             return _run(plan, fleet, telemetry, sup, stop, record, listen, connect_via, palanquin,
-                        timeout_s, start_timeout_s)
+                        timeout_s, start_timeout_s, udp)
         except SwarmError as exc:
             record["error"] = {"reason": exc.reason, "message": str(exc), "child": exc.child,
                                "returncode": exc.returncode}
@@ -669,7 +684,7 @@ def run_swarm(
 def _run(
     plan: SwarmPlan, fleet, telemetry: TelemetryLog, sup: Supervisor, stop: _StopSignal, record: dict,
     listen: Sequence[str], connect_via: Callable[[str], str] | None, palanquin: Sequence[str],
-    timeout_s: float, start_timeout_s: float,
+    timeout_s: float, start_timeout_s: float, udp: bool = False,
 ) -> dict:
     from contract.wire import Decoder
     from contract.zenoh_bus import ZenohBus
@@ -728,8 +743,10 @@ def _run(
         _start_lab(sup, plan, palanquin, endpoint, fleet)
         # 4. One agent per robot.
         agents = []
+        agent_endpoint = [e for e in listen if e.startswith("udp/")][-1] if udp else endpoint
+        record["agent_endpoint"] = agent_endpoint
         for rid in plan.robot_ids:
-            target = connect_via(endpoint) if connect_via is not None else endpoint
+            target = connect_via(agent_endpoint) if connect_via is not None else agent_endpoint
             # Agents listen on an ephemeral loopback port (not Zenoh's default of every
             # interface), so that the other peers can mesh with them after gossip.
             # Behind relays the agents are clients of the sim (a router): every message between
@@ -832,7 +849,9 @@ def driver_zenoh_config(net, endpoint: str) -> dict:
         "scouting": {"multicast": {"enabled": False}},
         "listen": {"endpoints": [AGENT_LISTEN]},
         "connect": {"endpoints": [endpoint]},
-        "transport": {"link": {"tx": {"lease": int(round(net.lease_s * 1000.0)), "queue": queue}}},
+        "transport": {"link": {"tx": {"lease": int(round(net.lease_s * 1000.0)), "queue": queue}},
+                      "unicast": {"max_links": int(net.max_links)},
+                      "shared_memory": {"enabled": bool(net.shared_memory)}},
     }
     if net.namespace:
         conf["namespace"] = net.namespace

@@ -12,8 +12,13 @@ from dataclasses import dataclass
 from contract.config.loader import Section
 
 MODES = ("peer", "client", "router")
+RELIABILITIES = ("best_effort", "reliable")
 _NAMESPACE = re.compile(r"^[A-Za-z0-9_-]{1,32}(/[A-Za-z0-9_-]{1,32})*$")
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
+# Zenoh's mixed-reliability link (eclipse-zenoh >= 1.9, checked with 1.10.2): one QUIC connection
+# over UDP carrying reliable messages on a stream and best-effort ones as datagrams. Appended to a
+# udp/ endpoint it is unsecured QUIC; on quic/ (TLS certificates needed) the secure variant.
+MIXED_RELIABILITY = "?rel=1;mixed_rel=1"
 
 
 @dataclass(frozen=True)
@@ -34,6 +39,15 @@ class NetworkConfig:
     step_window: int = 10  # [steps] accept neighbours' data only this close to our own step k;
     #   a pose frame k further from where the clock says it should be starts a new source epoch
     #   only once the next frame confirms it (agent/inputs.py)
+    hot_reliability: str = "best_effort"  # hot keys (frames, plans, iterates, references, commands):
+    #   best-effort goes on a UDP link when the session has one (one lost datagram costs one message;
+    #   docs/results.md "Lossy links"), else on TCP as before; "reliable" keeps them on TCP always
+    max_links: int = 2  # links per peer pair (Zenoh's default 1): 2 lets a tcp and a udp link coexist,
+    #   reliable keys on tcp, best-effort on udp; BOTH ends need >= 2 or one link is kept at random
+    connect_timeout_s: float = 10.0  # a client keeps trying udp/ and quic/ endpoints this long at start:
+    #   a lossy link can lose their handshake (TCP retransmits its own); Zenoh's client default tries once
+    shared_memory: bool = False  # Zenoh's same-host shared memory: off, the robots are separate hosts and
+    #   on one host it would carry big messages around the links (and relays) under test
 
 
 def parse_network(s: Section) -> NetworkConfig:
@@ -52,6 +66,10 @@ def parse_network(s: Section) -> NetworkConfig:
         drop_wait_s=s.number("drop_wait_s", d.drop_wait_s, ge=0.0, le=0.1),
         tx_queue_batches=s.integer("tx_queue_batches", d.tx_queue_batches, ge=1, le=16),
         step_window=s.integer("step_window", d.step_window, ge=1, le=10000),
+        hot_reliability=s.string("hot_reliability", d.hot_reliability, choices=RELIABILITIES),
+        max_links=s.integer("max_links", d.max_links, ge=1, le=8),
+        connect_timeout_s=s.number("connect_timeout_s", d.connect_timeout_s, ge=0.0, le=600.0),
+        shared_memory=s.boolean("shared_memory", d.shared_memory),
     )
     if cfg.namespace and not _NAMESPACE.match(cfg.namespace):
         raise s.error("namespace", "must be '/'-separated chunks of 1-32 letters, digits, '_' or '-'")

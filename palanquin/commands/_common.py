@@ -78,7 +78,8 @@ def open_bus(fleet: FleetConfig, args: argparse.Namespace):
         except Exception as exc:  # zenoh raises its own error type for unreadable files
             raise ConfigError(str(args.zenoh_config), "", f"not a usable Zenoh configuration ({exc})") \
                 from None
-        return ZenohBus(zenoh.open(conf), decoder, queue_depth=fleet.network.queue_depth, owns_session=True)
+        return ZenohBus(zenoh.open(conf), decoder, queue_depth=fleet.network.queue_depth, owns_session=True,
+                        hot_reliability=fleet.network.hot_reliability)
     return ZenohBus.open(fleet.network, decoder, mode=getattr(args, "mode", None), connect=args.connect,
                          listen=args.listen)
 

@@ -75,6 +75,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     rl.add_argument("--delay-ms", type=float, default=0.0, help="one-way delay per direction [ms]")
     rl.add_argument("--jitter-ms", type=float, default=0.0, help="uniform jitter half-width [ms]")
     rl.add_argument("--loss", type=float, default=0.0, help="loss probability per segment/datagram")
+    rl.add_argument("--burst-len", type=float, default=0.0,
+                    help="mean length of a run of losses [packets] (Gilbert-Elliott; 0: independent)")
     rl.add_argument("--rto-min-ms", type=float, default=200.0, help="TCP minimum RTO [ms] (Linux 200)")
     rl.add_argument("--direction", choices=("both", "up", "down"), default="both",
                     help="impair both directions (default), only towards the target, or only back")
@@ -90,6 +92,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sw.add_argument("--delay-ms", default="0,5,20,50", help="one-way delays per impaired link [ms]")
     sw.add_argument("--jitter-ms", default="0,10", help="jitter half-widths [ms]")
     sw.add_argument("--loss", default="0,0.01", help="loss probabilities")
+    sw.add_argument("--burst-len", default="0", help="mean loss-run lengths [packets] (Gilbert-Elliott; "
+                    "0: independent losses)")
+    sw.add_argument("--outage-s", default="0", help="outage lengths of one robot's link [s] (0: none)")
+    sw.add_argument("--transport", default="tcp", help="tcp, udp or both (comma-separated): udp adds a UDP "
+                    "link beside the TCP one, so the hot keys travel best-effort over UDP")
+    sw.add_argument("--condition", action="append", metavar="D,J,P,L,O",
+                    help="exactly this network condition: delay ms, jitter ms, loss, burst length, outage s "
+                    "(repeatable; replaces the product of --delay-ms/--jitter-ms/--loss/--burst-len/--outage-s)")
     sw.add_argument("--iterations", type=int, help="IDMPC n_max (default: the fleet's)")
     sw.add_argument("--duration", type=float, help="simulated duration per run [s] (default: 1 s of warm-up "
                     "plus 200 steps, at most 11 s)")
@@ -323,7 +333,7 @@ def _relay(args: argparse.Namespace) -> int:
 
     try:
         imp = Impairment(delay_ms=args.delay_ms, jitter_ms=args.jitter_ms, loss=args.loss,
-                         rto_min_ms=args.rto_min_ms)
+                         rto_min_ms=args.rto_min_ms, burst_len=args.burst_len)
     except ValueError as exc:
         flag = "--" + str(exc).split(":")[0].replace("_", "-")
         raise ConfigError("command line", flag, str(exc)) from None
@@ -366,12 +376,36 @@ def _sweep(args: argparse.Namespace) -> int:
     losses = floats(args.loss, "--loss", ge=0)
     if max(losses) >= 1.0:
         raise ConfigError("command line", "--loss", f"values must be < 1, got {args.loss!r}")
+    bursts = floats(args.burst_len, "--burst-len", ge=0)
+    outages = floats(args.outage_s, "--outage-s", ge=0)
+    transports = [t.strip() for t in args.transport.split(",") if t.strip()]
+    if not transports or any(t not in ("tcp", "udp") for t in transports):
+        raise ConfigError("command line", "--transport", f"must be tcp, udp or tcp,udp, got {args.transport!r}")
+    conditions = None
+    if args.condition:
+        conditions = []
+        for j, text in enumerate(args.condition):
+            values = floats(text, f"--condition[{j}]", ge=0)
+            if len(values) != 5 or values[2] >= 1.0:
+                raise ConfigError("command line", f"--condition[{j}]", "must be five numbers D,J,P,L,O with "
+                                  f"0 <= P < 1, got {text!r}")
+            conditions.append(values)
     _positive(args.duration, "--duration")
     if not (math.isfinite(args.warmup_s) and args.warmup_s >= 0):
         raise ConfigError("command line", "--warmup-s", f"must be >= 0, got {args.warmup_s}")
+    from palanquin.latency.relay import Impairment
+
+    for d, j, p, b, o in conditions or [(0.0, 0.0, p, b, 0.0) for p in losses for b in bursts]:
+        try:
+            Impairment(delay_ms=d, jitter_ms=j, loss=p, burst_len=b, outage_s=o)
+        except ValueError as exc:
+            raise ConfigError("command line", "--burst-len" if "burst" in str(exc) else "--condition",
+                              str(exc)) from None
     t0 = time.monotonic()
     rows = run_sweep(args.scenario, schemes=_schemes(args.scheme), ts_s=ts, delays_ms=delays,
-                     jitters_ms=jitters, losses=losses, iterations=args.iterations, duration_s=args.duration,
+                     jitters_ms=jitters, losses=losses, burst_lens=bursts, outages_s=outages,
+                     transports=transports, conditions=conditions,
+                     iterations=args.iterations, duration_s=args.duration,
                      out=args.out, direction=args.direction, seed=args.seed, warmup_s=args.warmup_s,
                      progress=lambda s: print(s, flush=True))
     from palanquin.latency.report import statements

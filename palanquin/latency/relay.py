@@ -24,8 +24,18 @@ Per direction an :class:`Impairment` gives delay d, jitter j and loss probabilit
   retransmission (exponential backoff). A chunk of L bytes is ``ceil(L / mss)`` segments, each
   lost with probability p, so it is held when any of them is: probability
   ``1 - (1 - p)^ceil(L/mss)``. Lost ACKs are not modelled.
-- **UDP** datagrams are delayed independently (they may be reordered, as netem does) and
-  dropped with probability p.
+- **UDP** datagrams are delayed independently (they may be reordered, as netem does; with
+  ``reorder=False`` each direction keeps its order, as a Wi-Fi link does) and dropped with
+  probability p.
+- **Bursts** (Gilbert-Elliott, ``burst_len`` L > 0): losses come in runs, as on Wi-Fi. A
+  two-state Markov chain per direction, stepped once per TCP segment or datagram: in the bad
+  state every packet is lost, in the good state none. Leaving bad has probability 1 / L and
+  entering it p / (L (1 - p)), so the stationary loss rate is p and a run of losses lasts L
+  packets on average (geometric). ``burst_len`` 0: independent losses with probability p.
+- **Outage** (``outage_s`` > 0): every packet of both directions that would be sent in
+  [t0 + outage_at_s, t0 + outage_at_s + outage_s) is lost, t0 = the relay's start: all traffic
+  of one robot gone for a while. UDP datagrams are dropped; a TCP segment is retransmitted with
+  exponential backoff until a retransmission falls after the outage (and survives p).
 - **Bounded.** At most ``max_buffer_bytes`` per TCP direction are held; beyond that the relay
   stops reading, so the sender's TCP flow control pushes back (as a full queue would). The
   UDP relay drops datagrams beyond ``max_queue`` held ones and counts them.
@@ -70,6 +80,16 @@ class Impairment:
         Minimum TCP retransmission timeout [ms] (Linux: 200).
     mss_bytes : int
         TCP segment size used to turn a chunk into segments (1448 on Ethernet with timestamps).
+    burst_len : float
+        Mean length L of a run of losses [packets] (Gilbert-Elliott); 0: independent losses.
+        Needs L >= p / (1 - p) (the chain's entry probability is at most 1).
+    outage_at_s, outage_s : float
+        An outage of ``outage_s`` [s] starting ``outage_at_s`` [s] after the relay's start
+        (``outage_s`` 0: none).
+    reorder : bool
+        UDP only: jittered datagrams may overtake each other (netem's default); False keeps each
+        direction in order, release_i = max(arrival_i + transit_i, release_{i-1}), as a Wi-Fi
+        link does (802.11 delivers a flow in order; its delay varies, its order does not).
     """
 
     delay_ms: float = 0.0
@@ -77,6 +97,10 @@ class Impairment:
     loss: float = 0.0
     rto_min_ms: float = 200.0
     mss_bytes: int = 1448
+    burst_len: float = 0.0
+    outage_at_s: float = 0.0
+    outage_s: float = 0.0
+    reorder: bool = True
 
     def __post_init__(self) -> None:
         for name in ("delay_ms", "jitter_ms", "rto_min_ms"):
@@ -87,10 +111,29 @@ class Impairment:
             raise ValueError(f"loss: must be in [0, 1), got {self.loss}")
         if self.mss_bytes < 1:
             raise ValueError(f"mss_bytes: must be >= 1, got {self.mss_bytes}")
+        for name in ("burst_len", "outage_at_s", "outage_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name}: must be finite and >= 0, got {value}")
+        if self.burst_len > 0.0 and self.loss > 0.0 and self.enter_bad > 1.0:
+            raise ValueError(f"burst_len: must be >= loss / (1 - loss) = {self.loss / (1.0 - self.loss):.3g} "
+                             f"for a loss of {self.loss:g}, got {self.burst_len:g}")
 
     @property
     def is_null(self) -> bool:
-        return self.delay_ms == 0.0 and self.jitter_ms == 0.0 and self.loss == 0.0
+        return self.delay_ms == 0.0 and self.jitter_ms == 0.0 and self.loss == 0.0 and self.outage_s == 0.0
+
+    @property
+    def enter_bad(self) -> float:
+        """Gilbert-Elliott P(good -> bad) = p / (L (1 - p)), so that P(bad) = p (0 without bursts)."""
+        if self.burst_len == 0.0 or self.loss == 0.0:
+            return 0.0
+        return self.loss / (self.burst_len * (1.0 - self.loss))
+
+    @property
+    def leave_bad(self) -> float:
+        """Gilbert-Elliott P(bad -> good) = 1 / L: runs of losses last L packets on average."""
+        return 1.0 / self.burst_len if self.burst_len > 0.0 else 1.0
 
     def rto_s(self) -> float:
         """First retransmission timeout of the emulated path [s]: rto_min + 2 d."""
@@ -113,8 +156,32 @@ class Delays:
         self._d_s = imp.delay_ms / 1000.0
         self._j_s = imp.jitter_ms / 1000.0
         self._last_release_s = -math.inf
+        self._bad = False  # Gilbert-Elliott state
+        self.outage: tuple[float, float] | None = None  # [start, end) on the caller's clock [s]
         self.lost_segments = 0  # lost transmissions (a chunk lost twice counts 2)
         self.held_chunks = 0  # chunks held for at least one retransmission
+        self.outage_lost = 0  # of which lost to the outage
+
+    def set_outage(self, start_s: float) -> None:
+        """Place the impairment's outage at ``start_s + outage_at_s`` on the caller's clock."""
+        if self.imp.outage_s > 0.0:
+            t0 = start_s + self.imp.outage_at_s
+            self.outage = (t0, t0 + self.imp.outage_s)
+
+    def in_outage(self, at_s: float | None) -> bool:
+        return self.outage is not None and at_s is not None and self.outage[0] <= at_s < self.outage[1]
+
+    def lose(self) -> bool:
+        """One packet's loss draw: independent with probability p, or the Gilbert-Elliott chain's
+        next state (stepped once per packet: bad = lost)."""
+        p = self.imp.loss
+        if p == 0.0:
+            return False
+        if self.imp.burst_len == 0.0:
+            return bool(self.rng.random() < p)
+        u = self.rng.random()
+        self._bad = u >= self.imp.leave_bad if self._bad else u < self.imp.enter_bad
+        return self._bad
 
     def transit_s(self) -> float:
         """d + U(-j, j), clipped at 0 [s]."""
@@ -122,21 +189,32 @@ class Delays:
             return self._d_s
         return max(0.0, self._d_s + float(self.rng.uniform(-self._j_s, self._j_s)))
 
-    def retransmission_s(self, nbytes: int) -> float:
-        """Extra hold [s] of a chunk of ``nbytes`` from lost segments (0 when none is lost)."""
+    def retransmission_s(self, nbytes: int, at_s: float | None = None) -> float:
+        """Extra hold [s] of a chunk of ``nbytes`` sent at ``at_s`` from lost segments (0 when
+        none is lost); ``at_s`` only matters for an outage."""
         p = self.imp.loss
-        if p == 0.0:
+        outage = self.in_outage(at_s)
+        if p == 0.0 and not outage:
             return 0.0
         segments = max(1, math.ceil(nbytes / self.imp.mss_bytes))
-        # P(some segment of the chunk lost) = 1 - (1 - p)^segments
-        if self.rng.random() >= 1.0 - (1.0 - p) ** segments:
+        if outage:
+            self.outage_lost += 1
+        elif self.imp.burst_len == 0.0:
+            # P(some segment of the chunk lost) = 1 - (1 - p)^segments
+            if self.rng.random() >= 1.0 - (1.0 - p) ** segments:
+                return 0.0
+        elif not any([self.lose() for _ in range(segments)]):  # every segment steps the chain
             return 0.0
         self.held_chunks += 1
         extra, rto = 0.0, self.imp.rto_s()
         for _ in range(_MAX_BACKOFFS):
             extra += rto
             self.lost_segments += 1
-            if self.rng.random() >= p:  # the retransmission got through
+            if at_s is not None and self.in_outage(at_s + extra):
+                self.outage_lost += 1
+                rto *= 2.0
+                continue
+            if not self.lose():  # the retransmission got through
                 break
             rto *= 2.0
         return extra
@@ -144,16 +222,25 @@ class Delays:
     def tcp_release_s(self, arrival_s: float, nbytes: int) -> float:
         """When a TCP chunk that arrived at ``arrival_s`` may be written on (in order)."""
         # release_i = max(arrival_i + transit_i + retransmission_i, release_{i-1})
-        release = max(arrival_s + self.transit_s() + self.retransmission_s(nbytes), self._last_release_s)
+        release = max(arrival_s + self.transit_s() + self.retransmission_s(nbytes, arrival_s),
+                      self._last_release_s)
         self._last_release_s = release
         return release
 
     def udp_release_s(self, arrival_s: float) -> float | None:
         """When a datagram may be sent on, or None when it is lost."""
-        if self.imp.loss > 0.0 and self.rng.random() < self.imp.loss:
+        if self.in_outage(arrival_s):
+            self.lost_segments += 1
+            self.outage_lost += 1
+            return None
+        if self.lose():
             self.lost_segments += 1
             return None
-        return arrival_s + self.transit_s()
+        release = arrival_s + self.transit_s()
+        if not self.imp.reorder:
+            release = max(release, self._last_release_s)
+            self._last_release_s = release
+        return release
 
 
 @dataclass
@@ -265,11 +352,15 @@ class _Connection:
         self._closed = False
         self._half = 0
         seeds = np.random.SeedSequence([relay.seed, index]).spawn(2)
+        delays = (Delays(relay.upstream, np.random.default_rng(seeds[0])),
+                  Delays(relay.downstream, np.random.default_rng(seeds[1])))
+        for d in delays:
+            d.set_outage(relay.started_s)
+            if relay.outage_window is not None:
+                d.outage = relay.outage_window
         self.pumps = (
-            _Pump(self, client, upstream, Delays(relay.upstream, np.random.default_rng(seeds[0])),
-                  relay.stats.up, relay.max_buffer_bytes, relay._lock),
-            _Pump(self, upstream, client, Delays(relay.downstream, np.random.default_rng(seeds[1])),
-                  relay.stats.down, relay.max_buffer_bytes, relay._lock),
+            _Pump(self, client, upstream, delays[0], relay.stats.up, relay.max_buffer_bytes, relay._lock),
+            _Pump(self, upstream, client, delays[1], relay.stats.down, relay.max_buffer_bytes, relay._lock),
         )
 
     def start(self) -> None:
@@ -349,6 +440,9 @@ class TcpRelay:
         self._thread = threading.Thread(target=self._accept, daemon=True, name="tcp-relay")
         self._stopped = threading.Event()
         self._started = False
+        self.started_s = time.monotonic()  # t0 of the outage (reset by start())
+        self.started_wall_s = time.time()
+        self.outage_window: tuple[float, float] | None = None  # set by start_outage()
 
     @property
     def address(self) -> tuple[str, int]:
@@ -363,6 +457,7 @@ class TcpRelay:
     def start(self) -> TcpRelay:
         if not self._started:
             self._started = True
+            self.started_s, self.started_wall_s = time.monotonic(), time.time()
             self._thread.start()
         return self
 
@@ -381,6 +476,18 @@ class TcpRelay:
             c.close()
         self._wake_r.close()
         self._wake_w.close()
+
+    def start_outage(self, duration_s: float) -> float:
+        """Lose every packet of both directions from now for ``duration_s`` [s] (live connections
+        and later ones); returns the outage's start on the wall clock [s]."""
+        now = time.monotonic()
+        self.outage_window = (now, now + float(duration_s))
+        with self._lock:
+            conns = list(self._connections)
+        for conn in conns:
+            for pump in conn.pumps:
+                pump.delays.outage = self.outage_window
+        return time.time()
 
     def __enter__(self) -> TcpRelay:
         return self.start()
@@ -447,6 +554,7 @@ class UdpRelay:
         seeds = np.random.SeedSequence([int(seed), 0]).spawn(2)
         self._up = Delays(self.upstream, np.random.default_rng(seeds[0]))
         self._down = Delays(self.downstream, np.random.default_rng(seeds[1]))
+        self.started_s, self.started_wall_s = time.monotonic(), time.time()
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind(listen)
         self._peers: dict[tuple[str, int], socket.socket] = {}  # client address -> its socket
@@ -474,6 +582,9 @@ class UdpRelay:
     def start(self) -> UdpRelay:
         if not self._started:
             self._started = True
+            self.started_s, self.started_wall_s = time.monotonic(), time.time()
+            self._up.set_outage(self.started_s)
+            self._down.set_outage(self.started_s)
             for t in self._threads:
                 t.start()
         return self
@@ -490,6 +601,12 @@ class UdpRelay:
                 t.join(timeout=5.0)
         for s in [self._sock, *self._peers.values(), self._wake_r, self._wake_w]:
             s.close()
+
+    def start_outage(self, duration_s: float) -> float:
+        """As :meth:`TcpRelay.start_outage`: every datagram of both directions lost from now."""
+        now = time.monotonic()
+        self._up.outage = self._down.outage = (now, now + float(duration_s))
+        return time.time()
 
     def __enter__(self) -> UdpRelay:
         return self.start()

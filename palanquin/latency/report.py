@@ -24,7 +24,8 @@ COLUMNS = (
     "solve_median_ms",
     "compute_ms", "cpu_ms", "frame_age_ms", "cores",
     "com_rms_m", "formation_rms_m", "max_slip_m", "delivered", "model_ms", "model_p99_ms",
-    "relay_held_chunks", "out",
+    "relay_held_chunks", "transport", "burst_len", "outage_s", "outage_k", "outage_excursion_m",
+    "outage_formation_max_m", "messages_expected", "messages_late", "messages_lost", "met_losses_covered", "out",
 )
 MET_FRACTION = 0.99  # "met its deadline in at least 99 % of steps"
 
@@ -36,14 +37,29 @@ def met_deadline(step_p99_ms: float, deadline_ms: float, miss_fraction: float) -
     return step_p99_ms <= deadline_ms and miss_fraction <= 1.0 - MET_FRACTION
 
 
-def condition(row: Mapping) -> tuple[float, float, float]:
-    """A row's network condition (delay_ms, jitter_ms, loss)."""
-    return float(row["delay_ms"]), float(row["jitter_ms"]), float(row["loss"])
+Condition = tuple[float, float, float, float, float, str]
 
 
-def shortest_ts(rows: Iterable[Mapping]) -> dict[tuple[str, tuple[float, float, float]], float | None]:
+def condition(row: Mapping) -> Condition:
+    """A row's network condition (delay_ms, jitter_ms, loss, burst_len, outage_s, transport);
+    rows written before the last three existed read as 0, 0, "tcp"."""
+    return (float(row["delay_ms"]), float(row["jitter_ms"]), float(row["loss"]),
+            float(row.get("burst_len") or 0.0), float(row.get("outage_s") or 0.0),
+            str(row.get("transport") or "tcp"))
+
+
+def describe(cond: Condition) -> str:
+    """A condition in words: 'delay 50 ms, jitter 10 ms, loss 5 %[, bursts of 4][, outage 0.3 s][, udp]'."""
+    d, j, p, b, o, t = cond
+    text = f"delay {d:g} ms, jitter {j:g} ms, loss {100 * p:g} %"
+    text += f" in bursts of {b:g}" if b else ""
+    text += f", outage {o:g} s" if o else ""
+    return text + (f", hot keys over {t.upper()}" if t != "tcp" else "")
+
+
+def shortest_ts(rows: Iterable[Mapping]) -> dict[tuple[str, Condition], float | None]:
     """Per (scheme, condition): the shortest T_s whose run met its deadline, or None."""
-    best: dict[tuple[str, tuple[float, float, float]], float | None] = {}
+    best: dict[tuple[str, Condition], float | None] = {}
     for r in rows:
         key = (str(r["scheme"]), condition(r))
         best.setdefault(key, None)
@@ -56,13 +72,13 @@ def shortest_ts(rows: Iterable[Mapping]) -> dict[tuple[str, tuple[float, float, 
 
 def statements(rows: Sequence[Mapping]) -> list[str]:
     """One plain sentence per scheme and network condition."""
-    tried: dict[tuple[str, tuple[float, float, float]], list[float]] = {}
+    tried: dict[tuple[str, Condition], list[float]] = {}
     for r in rows:
         tried.setdefault((str(r["scheme"]), condition(r)), []).append(float(r["ts_s"]))
     out = []
-    for (scheme, (d, j, p)), ts in sorted(shortest_ts(rows).items()):
-        cond = f"delay {d:g} ms, jitter {j:g} ms, loss {100 * p:g} %"
-        options = ", ".join(f"{t:g}" for t in sorted(set(tried[(scheme, (d, j, p))]), reverse=True))
+    for (scheme, key), ts in sorted(shortest_ts(rows).items()):
+        cond = describe(key)
+        options = ", ".join(f"{t:g}" for t in sorted(set(tried[(scheme, key)]), reverse=True))
         if ts is None:
             out.append(f"{scheme.upper()}, {cond}: none of the T_s tried ({options} s) met its deadline "
                        f"in >= {100 * MET_FRACTION:g} % of steps.")
@@ -109,7 +125,8 @@ def write_results(rows: Sequence[Mapping], out: Path, *, meta: Mapping | None = 
         "criterion": f"p99 step critical path <= slot_fraction x T_s and <= "
                      f"{100 * (1 - MET_FRACTION):g} % of robot-steps with a deadline miss",
         "shortest_ts_s": [
-            {"scheme": s, "delay_ms": c[0], "jitter_ms": c[1], "loss": c[2], "ts_s": ts}
+            {"scheme": s, "delay_ms": c[0], "jitter_ms": c[1], "loss": c[2], "burst_len": c[3],
+             "outage_s": c[4], "transport": c[5], "ts_s": ts}
             for (s, c), ts in sorted(best.items())
         ],
         "statements": statements(rows),
@@ -144,11 +161,11 @@ def write_pictures(rows: Sequence[Mapping], out: Path) -> list[str]:
     schemes = sorted({str(r["scheme"]) for r in ok})
     written = []
     delays = sorted({float(r["delay_ms"]) for r in ok})
-    extras = sorted({(float(r["jitter_ms"]), float(r["loss"])) for r in ok})
+    extras = sorted({condition(r)[1:] for r in ok})
     cmap = plt.get_cmap("viridis")
     colour = {d: cmap(0.85 * i / max(1, len(delays) - 1)) for i, d in enumerate(delays)}
-    markers = dict(zip(extras, "osD^vP*X", strict=False))
-    dashes = dict(zip(extras, ("-", "--", "-.", ":") * 2, strict=False))
+    markers = {e: "osD^vP*X"[i % 8] for i, e in enumerate(extras)}
+    dashes = {e: ("-", "--", "-.", ":")[i % 4] for i, e in enumerate(extras)}
     ts_all = sorted({float(r["ts_s"]) for r in ok})
 
     def ts_axis(ax) -> None:
@@ -164,9 +181,8 @@ def write_pictures(rows: Sequence[Mapping], out: Path) -> list[str]:
             pts = sorted((float(r["ts_s"]), _num(r["step_median_ms"]), _num(r["step_p99_ms"]))
                          for r in mine if condition(r) == cond)
             ts, med, p99 = (list(v) for v in zip(*pts, strict=True))
-            c, m = colour[cond[0]], markers[(cond[1], cond[2])]
-            ax.plot(ts, med, marker=m, ls="-", color=c, ms=5,
-                    label=f"{cond[0]:g} ms ±{cond[1]:g}, {100 * cond[2]:g} % loss")
+            c, m = colour[cond[0]], markers[cond[1:]]
+            ax.plot(ts, med, marker=m, ls="-", color=c, ms=5, label=describe(cond).replace("delay ", ""))
             ax.plot(ts, p99, marker=m, ls=":", color=c, ms=3, alpha=0.6)
         by_ts = {float(r["ts_s"]): float(r["deadline_ms"]) for r in mine}
         ax.plot(sorted(by_ts), [by_ts[t] for t in sorted(by_ts)], "r--", lw=1.5,
@@ -189,11 +205,11 @@ def write_pictures(rows: Sequence[Mapping], out: Path) -> list[str]:
         for ts in sorted({float(r["ts_s"]) for r in mine}, reverse=True):
             for jl in extras:
                 pts = sorted((float(r["delay_ms"]), _num(r["com_rms_m"])) for r in mine
-                             if float(r["ts_s"]) == ts and (float(r["jitter_ms"]), float(r["loss"])) == jl)
+                             if float(r["ts_s"]) == ts and condition(r)[1:] == jl)
                 if pts:
                     d, e = zip(*pts, strict=True)
                     ax.plot(d, e, marker=markers[jl], ls=dashes[jl], color=tcol[ts], ms=4,
-                            label=f"T_s {ts:g} s, ±{jl[0]:g} ms, {100 * jl[1]:g} %")
+                            label=f"T_s {ts:g} s, " + describe((0.0, *jl)).split(", ", 1)[1])
         ax.set(xlabel="added one-way delay [ms]", ylabel="COM tracking RMS [m]", title=scheme.upper())
         ax.grid(True, alpha=0.3)
     axes[0][-1].legend(fontsize=6.5, ncol=2)

@@ -28,6 +28,7 @@ each robot's own work per round after the warm-up and the loopback hop plus the 
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import logging
 import math
@@ -39,7 +40,7 @@ import numpy as np
 
 from palanquin.latency.model import CriticalPathModel, simple_path_s
 from palanquin.latency.probe import Prober, ProbeResponder, probe_values
-from palanquin.latency.relay import Delays, Impairment, TcpRelay, parse_hostport
+from palanquin.latency.relay import Delays, Impairment, TcpRelay, UdpRelay, parse_hostport
 from palanquin.latency.report import met_deadline, write_results
 from palanquin.latency.steps import WARMUP_S, StepLog, warmup_steps
 
@@ -48,17 +49,83 @@ log = logging.getLogger(__name__)
 STEPS_PER_RUN = 200  # steps after the warm-up a run aims for, so that a p99 means something
 MAX_RUN_S = 11.0  # ... but no run longer than this by default (the full grid in ~30 minutes)
 
+OUTAGE_AT_S = 4.0  # an outage starts when the tap sees the first frame this long into the run (sim time) [s]
+OUTAGE_ROBOT = 0  # the robot whose traffic the outage takes (fleet order)
+OUTAGE_WINDOW_S = 3.0  # formation error compared from the outage's start for this long [s]
+TRANSPORTS = ("tcp", "udp")  # tcp: a TCP link per agent; udp: a mixed-reliability QUIC link over UDP
+
 DEFAULTS = {
     "schemes": ("sdmpc", "idmpc"),
     "ts_s": (0.2, 0.1, 0.05, 0.02),
     "delays_ms": (0.0, 5.0, 20.0, 50.0),
     "jitters_ms": (0.0, 10.0),
     "losses": (0.0, 0.01),
+    "burst_lens": (0.0,),
+    "outages_s": (0.0,),
+    "transports": ("tcp",),
 }
 
 
-def combo_name(scheme: str, ts_s: float, delay_ms: float, jitter_ms: float, loss: float) -> str:
-    return f"{scheme}-ts{ts_s:g}-d{delay_ms:g}-j{jitter_ms:g}-l{loss:g}"
+def combo_name(scheme: str, ts_s: float, delay_ms: float, jitter_ms: float, loss: float,
+               burst_len: float = 0.0, outage_s: float = 0.0, transport: str = "tcp") -> str:
+    extra = (f"-b{burst_len:g}" if burst_len else "") + (f"-o{outage_s:g}" if outage_s else "")
+    extra += f"-{transport}" if transport != "tcp" else ""
+    return f"{scheme}-ts{ts_s:g}-d{delay_ms:g}-j{jitter_ms:g}-l{loss:g}{extra}"
+
+
+def formation_error_steps(trace_csv: Path, offsets_m: np.ndarray) -> np.ndarray:
+    """(K+1,) per step k the largest distance of a robot from its place, ||q_i - mean_j q_j - r_i||,
+    from a run's trace.csv and the nominal offsets r (N, 2) [m] (unscaled: for scenarios whose
+    formation does not change size, such as formation_acquisition)."""
+    import csv
+
+    by_k: dict[int, dict[str, tuple[float, float]]] = {}
+    with trace_csv.open(newline="") as fh:
+        for r in csv.DictReader(fh):
+            by_k.setdefault(int(r["k"]), {})[r["robot"]] = (float(r["x"]), float(r["y"]))
+    n = offsets_m.shape[0]
+    out = np.full(max(by_k) + 1 if by_k else 0, np.nan)
+    for k, robots in by_k.items():
+        if len(robots) != n:
+            continue
+        q = np.array(list(robots.values()))  # trace rows come in fleet order
+        out[k] = float(np.max(np.linalg.norm(q - q.mean(axis=0) - offsets_m, axis=1)))
+    return out
+
+
+def exchange_figures(arrivals: Mapping[tuple[int, int, int], float], captures: Mapping[int, float],
+                     frame_age_s: float, order: Sequence[int], n: int, scheme: str, ts_s: float,
+                     slot_fraction: float, k_from: int, iterations: int = 1) -> dict:
+    """Plans (SDMPC) or final iterates (IDMPC) of the steps k >= k_from, as the telemetry tap saw
+    them cross the sim: ``lost`` never arrived, ``late`` arrived after the deadline of the robot
+    that needs it first, capture_k + frame age + share x slot_fraction x T_s (SDMPC: the next
+    robot in the order, share (p + 1) / N for the robot at position p, the last one's plan is
+    needed by nobody this step; IDMPC n_max = 1: share 1), ``on_time`` the rest. The tap hangs
+    off the sim unimpaired, so with ``direction="up"`` it sees a message when its receivers do."""
+    counts = {"expected": 0, "on_time": 0, "late": 0, "lost": 0}
+    for k, cap in captures.items():
+        if k < k_from:
+            continue
+        for pos, j in enumerate(order):
+            if scheme == "sdmpc" and pos == n - 1:
+                continue
+            share = (pos + 1) / n if scheme == "sdmpc" else 1.0
+            deadline = cap + frame_age_s + share * slot_fraction * ts_s
+            counts["expected"] += 1
+            t = arrivals.get((k, j, 0 if scheme == "sdmpc" else iterations))
+            counts["lost" if t is None else "late" if t > deadline else "on_time"] += 1
+    return counts
+
+
+def outage_excursion_m(err: np.ndarray, free: np.ndarray, k0: int, steps: int) -> float:
+    """Largest e(k) - e_free(k) over k0 <= k < k0 + steps: how far the outage took the formation
+    beyond the loss-free run of the same combination [m] (NaN if no step overlaps)."""
+    hi = min(k0 + steps, err.size, free.size)
+    if k0 < 0 or k0 >= hi:
+        return math.nan
+    d = err[k0:hi] - free[k0:hi]
+    d = d[np.isfinite(d)]
+    return float(d.max()) if d.size else math.nan
 
 
 def default_duration_s(ts_s: float, warmup_s: float = WARMUP_S) -> float:
@@ -75,7 +142,7 @@ class TelemetryTap:
     A daemon thread drains the subscription into :attr:`log` until :meth:`stop`.
     """
 
-    def __init__(self, endpoint: str, fleet) -> None:
+    def __init__(self, endpoint: str, fleet, on_frame: Callable[[int], None] | None = None) -> None:
         import threading
 
         from contract import keys
@@ -84,29 +151,44 @@ class TelemetryTap:
         from contract.zenoh_bus import ZenohBus
 
         self.log = StepLog(fleet.n)
+        self.captures: dict[int, float] = {}  # k -> pose frame k's capture stamp (wall clock) [s]
+        self._on_frame = on_frame
         self._bus = ZenohBus.open(NetworkConfig(mode="client", connect=(endpoint,)), Decoder.for_fleet(fleet),
                                   mode="client")
         self._sub = self._bus.subscribe(keys.telemetry(fleet.name, "*"), depth=1 << 16)
         self._poses = self._bus.subscribe(keys.pose(fleet.name), depth=1 << 12)
+        # plans and iterates as they cross the sim (the router): when each arrived, or never
+        # (k, robot, iteration; 0 for a plan) -> first arrival (wall clock) [s]
+        self.arrivals: dict[tuple[int, int, int], float] = {}
+        self._plans = self._bus.subscribe(keys.plan(fleet.name, "*"), depth=1 << 14)
+        self._iterates = self._bus.subscribe(keys.iterate(fleet.name, "*"), depth=1 << 14)
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._loop, daemon=True, name="telemetry-tap")
         self._thread.start()
 
     def _drain(self) -> None:
-        from contract.messages import PoseFrame, Telemetry
+        from contract.messages import Iterate, Plan, PoseFrame, Telemetry
 
         with self._lock:
             for got in self._sub.take():
                 if isinstance(got.msg, Telemetry):
                     self.log.add(got.msg)
+            for got in [*self._plans.take(), *self._iterates.take()]:
+                msg = got.msg
+                if isinstance(msg, (Plan, Iterate)):
+                    key = (int(msg.k), int(msg.robot), int(getattr(msg, "iteration", 0)))
+                    self.arrivals.setdefault(key, got.recv_time_s)
             for got in self._poses.take():
                 if isinstance(got.msg, PoseFrame):
                     self.log.frame(got.msg.k, got.recv_time_s - got.msg.capture_time_s)
+                    self.captures.setdefault(int(got.msg.k), float(got.msg.capture_time_s))
+                    if self._on_frame is not None:
+                        self._on_frame(int(got.msg.k))
 
     def _loop(self) -> None:
         while not self._stop.is_set():
-            if self._bus.wait([self._sub, self._poses], self._bus.now_s() + 0.1):
+            if self._bus.wait([self._sub, self._poses, self._plans, self._iterates], self._bus.now_s() + 0.1):
                 self._drain()
 
     def stop(self) -> StepLog:
@@ -200,6 +282,7 @@ def build_row(
     summary: Mapping, *, scenario: str, scheme: str, iterations: int, n_robots: int, ts_s: float,
     imp: Impairment, slot_fraction: float, base_hop_s: float, horizon: int, relay_held: int, out: str,
     direction: str = "up", steps_fig: Mapping | None = None, cores: float | None = None,
+    transport: str = "tcp", outage: Mapping | None = None, exchange: Mapping | None = None,
 ) -> dict:
     """One results.csv row from a swarm summary (see the module docstring for the fields read).
 
@@ -254,8 +337,10 @@ def build_row(
     work_ms = cpu_ms if math.isfinite(cpu_ms) else compute_ms  # the model's s: CPU work when known
     if math.isfinite(work_ms):
         s_s = work_ms / 1000.0
+        # over UDP a lost message is a candidate, not a later arrival: no retransmission tail
+        hop_loss = 0.0 if transport == "udp" else 1.0 - (1.0 - imp.loss) ** links
         imp_hop = Impairment(delay_ms=links * imp.delay_ms, jitter_ms=links * imp.jitter_ms,
-                             loss=1.0 - (1.0 - imp.loss) ** links, rto_min_ms=imp.rto_min_ms)
+                             loss=hop_loss, rto_min_ms=imp.rto_min_ms)
         hop_s = base_hop_s + imp_hop.delay_ms / 1000.0
         share = dict(cpu_s=s_s, cores=cores) if cores is not None else {}
         model_ms = 1000.0 * simple_path_s(scheme, n_robots, rounds, s_s, hop_s, frame_s=frame_ms / 1000.0,
@@ -279,8 +364,23 @@ def build_row(
         "com_rms_m": _f(summary.get("com_error_rms_m")),
         "formation_rms_m": _f(summary.get("formation_error_rms_m")),
         "max_slip_m": _get(summary, "plate", "max_slip_m"), "delivered": _get(summary, "plate", "delivered"),
-        "model_ms": model_ms, "model_p99_ms": model_p99_ms, "relay_held_chunks": relay_held, "out": out,
+        "model_ms": model_ms, "model_p99_ms": model_p99_ms, "relay_held_chunks": relay_held,
+        "transport": transport, "burst_len": imp.burst_len, "outage_s": imp.outage_s,
+        "outage_k": (outage or {}).get("k", ""), "outage_excursion_m": (outage or {}).get("excursion_m", ""),
+        "outage_formation_max_m": (outage or {}).get("max_m", ""),
+        **_exchange_columns(exchange, p99, deadline_ms), "out": out,
     }
+
+
+def _exchange_columns(exchange: Mapping | None, p99_ms: float, deadline_ms: float) -> dict:
+    """messages_expected / _late / _lost and met_losses_covered: the step's p99 within its deadline
+    and at most 1 % of the exchanged messages late (a lost one is covered by its candidate)."""
+    if not exchange or not exchange.get("expected"):
+        return {"messages_expected": "", "messages_late": "", "messages_lost": "", "met_losses_covered": ""}
+    late_fraction = exchange["late"] / exchange["expected"]
+    return {"messages_expected": exchange["expected"], "messages_late": exchange["late"],
+            "messages_lost": exchange["lost"],
+            "met_losses_covered": met_deadline(p99_ms, deadline_ms, late_fraction)}
 
 
 def run_sweep(
@@ -291,6 +391,10 @@ def run_sweep(
     delays_ms: Sequence[float] = DEFAULTS["delays_ms"],
     jitters_ms: Sequence[float] = DEFAULTS["jitters_ms"],
     losses: Sequence[float] = DEFAULTS["losses"],
+    burst_lens: Sequence[float] = DEFAULTS["burst_lens"],
+    outages_s: Sequence[float] = DEFAULTS["outages_s"],
+    transports: Sequence[str] = DEFAULTS["transports"],
+    conditions: Sequence[Sequence[float]] | None = None,
     iterations: int | None = None,
     duration_s: float | None = None,
     out: str | Path = "runs/latency-sweep",
@@ -310,6 +414,17 @@ def run_sweep(
         Built-in scenario name or path.
     schemes, ts_s, delays_ms, jitters_ms, losses : sequences
         The grid; delay and jitter are per impaired link, one-way [ms]; loss per segment.
+    burst_lens : sequence of float
+        Mean loss-run lengths [packets] (Gilbert-Elliott, :class:`Impairment`); 0: independent.
+    outages_s : sequence of float
+        Outage lengths [s] of robot OUTAGE_ROBOT's link (both directions), from the first frame
+        OUTAGE_AT_S into the run as the telemetry tap sees it; 0: none.
+    transports : sequence of {"tcp", "udp"}
+        "tcp": each agent's one link is TCP (everything over TCP, through a TcpRelay); "udp": Zenoh's
+        mixed-reliability link, one QUIC connection over UDP through a UdpRelay (reliable keys on
+        a QUIC stream, the hot keys' best-effort messages as datagrams).
+    conditions : sequence of (delay_ms, jitter_ms, loss, burst_len, outage_s), optional
+        Instead of the product of the five lists above: exactly these network conditions.
     iterations : int, optional
         IDMPC n_max (default: the fleet's).
     duration_s : float, optional
@@ -359,35 +474,57 @@ def run_sweep(
     out.mkdir(parents=True, exist_ok=True)
     if base_hop_s is None:
         base_hop_s = measure_base_hop_s(horizon=fleet.controller.horizon)
+    for t in transports:
+        if t not in TRANSPORTS:
+            raise ValueError(f"transports: each must be one of {', '.join(TRANSPORTS)}, got {t!r}")
     rows: list[dict] = []
-    grid = list(itertools.product(schemes, ts_s, delays_ms, jitters_ms, losses))
-    for c, (scheme, ts, d, j, p) in enumerate(grid):
-        imp = Impairment(delay_ms=float(d), jitter_ms=float(j), loss=float(p))
-        relays: list[TcpRelay] = []
+    if conditions is None:
+        conditions = list(itertools.product(delays_ms, jitters_ms, losses, burst_lens, outages_s))
+    grid = [(scheme, ts, *cond, tr) for scheme, ts, cond, tr in
+            itertools.product(schemes, ts_s, [tuple(float(v) for v in c) for c in conditions], transports)]
+    errors: dict[tuple, np.ndarray] = {}  # loss-free runs' formation error by (scheme, ts, d, j, transport)
+    for c, (scheme, ts, d, j, p, b, o, transport) in enumerate(grid):
+        imp = Impairment(delay_ms=d, jitter_ms=j, loss=p, burst_len=b)  # the outage: started by the tap
+        relays: list[TcpRelay | UdpRelay] = []
         taps: list[TelemetryTap] = []
+        k_outage = int(round(OUTAGE_AT_S / float(ts)))
+        outage_started: list[float] = []  # wall clock [s]
+
+        def on_frame(k: int, o: float = o, relays: list = relays, started: list = outage_started,
+                     k_outage: int = k_outage) -> None:
+            if o > 0.0 and not started and k >= k_outage and relays:
+                started.append(relays[OUTAGE_ROBOT].start_outage(o))
 
         def connect_via(endpoint: str, imp: Impairment = imp, c: int = c, relays: list = relays,
                         taps: list = taps) -> str:
+            udp = endpoint.startswith("udp/")
             if not taps:  # the first agent is about to start: listen before any telemetry is sent
-                taps.append(TelemetryTap(endpoint, fleet))
+                taps.append(TelemetryTap(endpoint, fleet, on_frame))  # straight to the sim, unimpaired
+            robot = len(relays)  # one relay per agent, in fleet order (OUTAGE_ROBOT's takes the outage)
             up = Impairment() if direction == "down" else imp
             down = imp if direction in ("both", "down") else Impairment()
-            relay = TcpRelay(parse_hostport(endpoint), up, down, seed=seed + 1000 * c + len(relays)).start()
+            address, _, metadata = endpoint.partition("?")  # udp/...?rel=1;mixed_rel=1 keeps its metadata
+            if udp:  # in order, as on Wi-Fi (TCP keeps order anyway); docs/results.md "Lossy links"
+                up, down = (dataclasses.replace(x, reorder=False) for x in (up, down))
+            kind = UdpRelay if udp else TcpRelay
+            relay = kind(parse_hostport(address), up, down, seed=seed + 1000 * c + robot).start()
             relays.append(relay)
-            return relay.endpoint
+            return relay.endpoint + (f"?{metadata}" if metadata else "")
 
-        name = combo_name(scheme, ts, d, j, p)
+        name = combo_name(scheme, ts, d, j, p, b, o, transport)
         run_dir = out / name
         common = dict(scenario=sc.name, scheme=scheme, iterations=n_max, n_robots=fleet.n, ts_s=float(ts),
-                      imp=imp, slot_fraction=fleet.network.slot_fraction, base_hop_s=base_hop_s,
-                      horizon=fleet.controller.horizon, out=str(run_dir), direction=direction, cores=cores)
+                      imp=dataclasses.replace(imp, outage_at_s=OUTAGE_AT_S, outage_s=o),
+                      slot_fraction=fleet.network.slot_fraction, base_hop_s=base_hop_s,
+                      horizon=fleet.controller.horizon, out=str(run_dir), direction=direction, cores=cores,
+                      transport=transport)
         k_warmup = warmup_steps(float(ts), warmup_s)
         run_s = duration_s if duration_s is not None else default_duration_s(float(ts), warmup_s)
         try:
             try:
                 summary = swarm(scenario, scheme=scheme, iterations=n_max if scheme == "idmpc" else None,
                                 lockstep=False, duration_s=run_s, ts_s=float(ts), connect_via=connect_via,
-                                out=run_dir)
+                                out=run_dir, udp=transport == "udp")
             finally:
                 step_log = taps[0].stop() if taps else None
             fig = None
@@ -395,7 +532,33 @@ def run_sweep(
                 write_steps_csv(step_log, k_warmup, run_dir / "steps.csv")
                 fig = step_log.figures(k_warmup)
             held = sum(r.stats.up.held + r.stats.down.held for r in relays)
-            row = build_row(summary, relay_held=held, steps_fig=fig, **common)  # type: ignore[arg-type]
+            outage = None
+            trace = run_dir / "trace.csv"
+            err = formation_error_steps(trace, fleet.offsets_m) if trace.is_file() else None
+            key = (scheme, float(ts), d, j, transport)
+            if err is not None and p == 0.0 and o == 0.0:
+                errors[key] = err
+            if o > 0.0 and taps and outage_started:
+                start_wall = outage_started[0]
+                caps = taps[0].captures
+                k0 = min((k for k, t in caps.items() if t >= start_wall), default=-1)
+                steps = int(math.ceil(OUTAGE_WINDOW_S / float(ts)))
+                outage = {"k": k0}
+                if err is not None and k0 >= 0:
+                    seg = err[k0:k0 + steps]
+                    outage["max_m"] = float(np.nanmax(seg)) if np.isfinite(seg).any() else math.nan
+                    if key in errors:
+                        outage["excursion_m"] = outage_excursion_m(err, errors[key], k0, steps)
+            exchange = None
+            if taps and fig is not None and scheme in ("sdmpc", "idmpc"):
+                age = _f(fig.get("frame_age_ms")) / 1000.0
+                # the last step's messages may still be in flight when the run ends: leave it out
+                caps = {k: t for k, t in taps[0].captures.items() if k < max(taps[0].captures, default=0)}
+                exchange = exchange_figures(taps[0].arrivals, caps, age if math.isfinite(age) else 0.0,
+                                            list(fleet.sdmpc_order()), fleet.n, scheme, float(ts),
+                                            fleet.network.slot_fraction, k_warmup, n_max)
+            row = build_row(summary, relay_held=held, steps_fig=fig, outage=outage, exchange=exchange,
+                            **common)  # type: ignore[arg-type]
         except interrupted:
             raise
         except Exception as exc:  # a failed run is a row, and the sweep goes on
@@ -476,13 +639,17 @@ def rebuild(out: str | Path, *, warmup_s: float = WARMUP_S, cores: float | None 
         fig["candidates_used"] = r["candidates_used"]
         summary = json.loads((run_dir / "summary.json").read_text())
         imp = Impairment(delay_ms=float(r["delay_ms"]), jitter_ms=float(r["jitter_ms"]),
-                         loss=float(r["loss"]))
+                         loss=float(r["loss"]), burst_len=float(r.get("burst_len") or 0.0),
+                         outage_at_s=OUTAGE_AT_S, outage_s=float(r.get("outage_s") or 0.0))
+        kept = {f: r.get(f, "") for f in ("outage_k", "outage_excursion_m", "outage_formation_max_m")}
         rows.append(build_row(
             summary, scenario=r["scenario"], scheme=r["scheme"], iterations=int(r["iterations"]),
             n_robots=fleet.n, ts_s=ts, imp=imp, slot_fraction=fleet.network.slot_fraction,
             base_hop_s=base_hop_s, horizon=fleet.controller.horizon,
             relay_held=int(float(r["relay_held_chunks"] or 0)), out=r["out"], direction=direction,
-            steps_fig=fig, cores=cores))
+            steps_fig=fig, cores=cores, transport=r.get("transport") or "tcp",
+            outage={"k": kept["outage_k"], "excursion_m": kept["outage_excursion_m"],
+                    "max_m": kept["outage_formation_max_m"]}))
     n_max = int(meta.get("idmpc_iterations", 1))
     meta_out = _meta(str(meta.get("scenario", "")), direction, base_hop_s, n_max, warmup_s)
     write_results(rows, out, meta=meta_out)

@@ -99,7 +99,8 @@ def agent(args: argparse.Namespace) -> int:
     stubborn = os.environ.get("STANDIN_STUBBORN") == args.robot
     if stubborn:  # ignores SIGINT and outlives the sim: only SIGKILL ends it
         signal.signal(signal.SIGINT, signal.SIG_IGN)
-    with ZenohBus.open(fleet.network, Decoder.for_fleet(fleet), mode=args.mode, connect=args.connect) as bus:
+    with ZenohBus.open(fleet.network, Decoder.for_fleet(fleet), mode=args.mode, connect=args.connect,
+                       listen=args.listen or None) as bus:
         poses = bus.subscribe(keys.pose(fleet.name), latest_only=True)
         sim_watch = bus.watch_alive(keys.alive(fleet.name, "sim", "sim"))
         bus.declare_token(keys.alive(fleet.name, "agent", args.robot))

@@ -1,0 +1,198 @@
+"""Lossy links (issue 16): which link a best-effort publisher really uses when a session has a
+TCP and a UDP link, measured with the relays; the Gilbert-Elliott burst-loss model against its
+analytic loss rate and burst length; the outage window."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+from contract import keys
+from contract.config.network import NetworkConfig
+from contract.messages import Path, PoseFrame
+from contract.wire import Decoder, encode
+from contract.zenoh_bus import ZenohBus
+from palanquin.latency.relay import Delays, Impairment, TcpRelay, UdpRelay
+
+_PACE = threading.Event()  # never set: wait(x) paces the publisher (notes/zenoh.md: DROP queues need pacing)
+FLEET, N = "lossy", 3
+_WARM = 10**6  # k of the warm-up messages (not counted)
+
+
+def _port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _frame(k: int) -> PoseFrame:
+    n = N
+    return PoseFrame(k, 0.0, np.zeros((n, 2)), np.zeros(n), np.zeros((n, 2)), np.ones(n), np.ones(n, bool))
+
+
+class _Pair:
+    """A router listening on tcp and udp; two sessions ("clients" here), each linked to it only
+    through its own TCP and UDP relay."""
+
+    def __init__(self, hot_reliability: str) -> None:
+        tcp, udp = f"tcp/127.0.0.1:{_port()}", f"udp/127.0.0.1:{_port()}"
+        dec = Decoder(FLEET, N, 10)
+        self.router = ZenohBus.open(NetworkConfig(mode="router", listen=(tcp, udp)), dec, mode="router")
+        self.relays = []
+        self.clients = []
+        for _ in range(2):
+            t = TcpRelay(("127.0.0.1", int(tcp.rsplit(":", 1)[1]))).start()
+            u = UdpRelay(("127.0.0.1", int(udp.rsplit(":", 1)[1]))).start()
+            self.relays.append((t, u))
+            # a router, as the sweep's agents: a Zenoh client keeps one link only
+            net = NetworkConfig(mode="router", connect=(t.endpoint, u.endpoint), listen=("tcp/127.0.0.1:0",),
+                                hot_reliability=hot_reliability)
+            self.clients.append(ZenohBus.open(net, dec))
+
+    def links(self, i: int) -> list[str]:
+        return sorted(str(link.src).split("/")[0] for link in self.clients[i].session.info.links())
+
+    def close(self) -> None:
+        for c in self.clients:
+            c.close()
+        self.router.close()
+        for t, u in self.relays:
+            t.stop()
+            u.stop()
+
+
+def _bytes(relay) -> int:
+    return relay.stats.up.bytes + relay.stats.down.bytes
+
+
+def _deliver(pair: _Pair, publish, key: str, count: int, timeout_s: float = 10.0) -> int:
+    """Publish ``count`` messages from client 0 (paced), return how many reached client 1."""
+    sub = pair.clients[1].subscribe(key, depth=4 * count)
+    got = 0
+    deadline = pair.clients[1].now_s() + 10.0
+    # the subscription must be known to the publisher's side before the counted messages
+    while got == 0 and pair.clients[1].now_s() < deadline:
+        publish(_WARM)
+        pair.clients[1].wait([sub], pair.clients[1].now_s() + 0.05)
+        got = len(sub.take())
+    assert got > 0, "the subscriber never received a warm-up message"
+    before = [(_bytes(t), _bytes(u)) for t, u in pair.relays]
+    for k in range(count):
+        publish(k)
+        _PACE.wait(0.002)
+    received = 0
+    end = pair.clients[1].now_s() + timeout_s
+    while received < count and pair.clients[1].now_s() < end:
+        pair.clients[1].wait([sub], end)
+        received += sum(1 for r in sub.take() if r.msg.k < count)
+    after = [(_bytes(t), _bytes(u)) for t, u in pair.relays]
+    pair.delta = [(a[0] - b[0], a[1] - b[1]) for a, b in zip(after, before, strict=True)]
+    sub.close()
+    return received
+
+
+@pytest.fixture(scope="module")
+def pair():
+    p = _Pair("best_effort")
+    yield p
+    p.close()
+
+
+def test_both_links_are_up_with_max_links_two(pair):
+    # max_links 2 on both ends (the NetworkConfig default): one tcp and one udp link per client
+    for i in range(2):
+        deadline = pair.clients[i].now_s() + 5.0
+        while pair.links(i) != ["tcp", "udp"] and pair.clients[i].now_s() < deadline:
+            _PACE.wait(0.02)
+        assert pair.links(i) == ["tcp", "udp"]
+
+
+def test_best_effort_hot_keys_go_over_udp_only_and_reliable_keys_over_tcp_only(pair):
+    count = 100
+    bus = pair.clients[0]
+    # a pose frame is a hot key: best-effort, so Zenoh puts it on the udp link, both hops
+    assert _deliver(pair, lambda k: bus.publish(keys.pose(FLEET), _frame(k)), keys.pose(FLEET), count) >= 0.95 * count
+    hot = pair.delta
+    frame_bytes = count * len(encode(_frame(0), fleet=FLEET, seq=0, send_time_s=0.0))
+    for tcp_d, udp_d in hot:  # publisher's link (up) and subscriber's link (down) alike
+        assert udp_d >= 0.9 * frame_bytes
+        assert tcp_d < 0.05 * udp_d  # keep-alives and acks only
+    # a mission Path is not hot: reliable, over the tcp link, none of it over udp
+    mission = np.tile(np.array([[1.0, 2.0]]), (40, 1))
+    got = _deliver(pair, lambda k: bus.publish(keys.path(FLEET), Path(-1, k, mission)), keys.path(FLEET), count)
+    assert got == count
+    for tcp_d, udp_d in pair.delta:
+        assert tcp_d >= count * mission.nbytes
+        assert udp_d < 0.05 * tcp_d
+
+
+def _runs(lost: np.ndarray) -> np.ndarray:
+    """Lengths of the runs of True in a boolean sequence."""
+    edges = np.diff(np.concatenate([[0], lost.astype(np.int8), [0]]))
+    return np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)
+
+
+@pytest.mark.parametrize("p, burst_len", [(0.05, 4.0), (0.01, 2.0), (0.2, 8.0)])
+def test_gilbert_elliott_loss_rate_and_mean_burst_length_are_the_analytic_ones(p, burst_len):
+    d = Delays(Impairment(loss=p, burst_len=burst_len), np.random.default_rng(7))
+    n = 400_000
+    lost = np.array([d.lose() for _ in range(n)])
+    runs = _runs(lost)
+    # stationary P(bad) = q / (q + r) with q = p / (L (1 - p)), r = 1 / L  ->  p;
+    # the chain's samples are correlated: variance of the mean ~ p (1 - p) (1 + rho) / (1 - rho) / n,
+    # rho = 1 - q - r the chain's lag-1 correlation
+    q, r = p / (burst_len * (1 - p)), 1 / burst_len
+    rho = 1 - q - r
+    sigma = np.sqrt(p * (1 - p) * (1 + rho) / (1 - rho) / n)
+    assert abs(lost.mean() - p) < 5 * sigma
+    # a run lasts Geometric(r) packets: mean L, standard deviation sqrt(1 - r) / r
+    assert abs(runs.mean() - burst_len) < 5 * np.sqrt(1 - r) / r / np.sqrt(runs.size)
+    # and the runs are geometric, not fixed: P(run = 1) = r
+    assert abs(np.mean(runs == 1) - r) < 5 * np.sqrt(r * (1 - r) / runs.size)
+
+
+def test_independent_losses_have_the_bernoulli_burst_length():
+    p = 0.05
+    d = Delays(Impairment(loss=p), np.random.default_rng(3))
+    lost = np.array([d.lose() for _ in range(200_000)])
+    runs = _runs(lost)
+    assert abs(runs.mean() - 1 / (1 - p)) < 0.02  # Bernoulli: geometric runs with mean 1 / (1 - p)
+
+
+def test_burst_length_shorter_than_the_loss_allows_is_refused():
+    with pytest.raises(ValueError, match="burst_len"):
+        Impairment(loss=0.6, burst_len=1.0)  # entering bad would need probability 1.5
+
+
+def test_outage_drops_every_datagram_inside_its_window_and_none_outside():
+    imp = Impairment(outage_at_s=1.0, outage_s=0.3)
+    d = Delays(imp, np.random.default_rng(0))
+    d.set_outage(10.0)
+    times = np.linspace(10.0, 12.0, 2001)
+    released = np.array([d.udp_release_s(t) is not None for t in times])
+    inside = (times >= 11.0) & (times < 11.3)
+    assert not released[inside].any() and released[~inside].all()
+
+
+@pytest.mark.parametrize("outage_s", [0.3, 1.0])
+def test_outage_holds_a_tcp_segment_until_the_first_retransmission_after_it(outage_s):
+    imp = Impairment(delay_ms=50.0, outage_at_s=0.0, outage_s=outage_s)
+    rto = imp.rto_s()  # 0.2 + 2 * 0.05 = 0.3 s
+    for sent in (0.0, 0.1, 0.25):
+        d = Delays(imp, np.random.default_rng(0))
+        d.set_outage(0.0)
+        # retransmissions at sent + rto (1 + 2 + 4 + ...): the first one at or after the outage's end
+        extra, step = 0.0, rto
+        while True:
+            extra += step
+            if sent + extra >= outage_s:
+                break
+            step *= 2
+        assert d.retransmission_s(1000, sent) == pytest.approx(extra)
+    d = Delays(imp, np.random.default_rng(0))
+    d.set_outage(0.0)
+    assert d.retransmission_s(1000, outage_s) == 0.0  # after the outage: through at once
