@@ -116,7 +116,8 @@ class ZenohBus(Bus):
         hot_reliability: str = "best_effort",
     ) -> None:
         if hot_reliability not in RELIABILITIES:
-            raise ValueError(f"hot_reliability: must be one of {', '.join(RELIABILITIES)}, got {hot_reliability!r}")
+            raise ValueError(f"hot_reliability: must be one of {', '.join(RELIABILITIES)}, "
+                             f"got {hot_reliability!r}")
         super().__init__(decoder, queue_depth)
         self.session = session
         self.owns_session = owns_session

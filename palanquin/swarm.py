@@ -62,6 +62,8 @@ POLL_S = 0.05  # the supervisor loop's period when nothing arrives [s]
 STOP_GRACE_S = 5.0  # SIGINT -> SIGKILL [s]
 AGENT_EXIT_GRACE_S = 10.0  # after the sim finished, agents exit by themselves within this [s]
 START_TIMEOUT_S = 60.0  # the sim must listen and show its token within this [s]
+SIM_GONE_GRACE_S = 5.0  # an agent that left because the sim token went: we must see it go too within this [s]
+#   (1 s was too short on a loaded host: the agents behind relays saw it first)
 PORT_ATTEMPTS = 3  # a free port can be taken between our probe and the sim's bind
 STDERR_TAIL_LINES = 20
 PR_SET_PDEATHSIG = 1
@@ -442,6 +444,10 @@ class StepObserver:
     def pose(self, k: int, recv_time_s: float) -> None:
         self._pose_s.setdefault(k, recv_time_s)
 
+    def last_frame(self) -> int:
+        """The largest k of the frames seen (-1: none)."""
+        return max(self._pose_s, default=-1)
+
     def command(self, robot: int, k: int, recv_time_s: float) -> None:
         if 0 <= robot < self.n:
             self._cmd_s.setdefault(k, {}).setdefault(robot, recv_time_s)
@@ -665,8 +671,9 @@ def run_swarm(
     sup = Supervisor(plan.out / "logs", stop_grace_s=stop_grace_s)
     with stop:  # a second Ctrl-C while stopping only sets the flag again: the stop completes
         try:
+            last_step = int(round(duration / fleet.controller.ts_s)) - 1 if not lockstep else None
             return _run(plan, fleet, telemetry, sup, stop, record, listen, connect_via, palanquin,
-                        timeout_s, start_timeout_s, udp)
+                        timeout_s, start_timeout_s, udp, last_step)
         except SwarmError as exc:
             record["error"] = {"reason": exc.reason, "message": str(exc), "child": exc.child,
                                "returncode": exc.returncode}
@@ -684,7 +691,7 @@ def run_swarm(
 def _run(
     plan: SwarmPlan, fleet, telemetry: TelemetryLog, sup: Supervisor, stop: _StopSignal, record: dict,
     listen: Sequence[str], connect_via: Callable[[str], str] | None, palanquin: Sequence[str],
-    timeout_s: float, start_timeout_s: float, udp: bool = False,
+    timeout_s: float, start_timeout_s: float, udp: bool = False, last_step: int | None = None,
 ) -> dict:
     from contract.wire import Decoder
     from contract.zenoh_bus import ZenohBus
@@ -726,7 +733,13 @@ def _run(
             # (closing its session before its process ends), so the exit is no failure.
             if child.returncode != 0:
                 return False
-            limit = time.monotonic() + 1.0
+            drain()
+            if last_step is not None and observed.last_frame() >= last_step:
+                # every step has been stepped: the sim is writing its run while the links idle,
+                # and an agent whose link died then (a lossy link's lease) has done its work
+                log.warning("%s left after the last step (k = %d)", child.name, last_step)
+                return True
+            limit = time.monotonic() + SIM_GONE_GRACE_S
             while sim_key in sim_watch.alive():
                 if not bus.wait([sim_watch], limit):
                     return False

@@ -127,6 +127,7 @@ class Driver:
         self._domega_max = limits.alpha_max_rad_s2 * self.period_s
         self._cmd: np.ndarray | None = None
         self._cmd_s = -math.inf
+        self._cmd_k: int | None = None  # the held command's step
         self._heading: float | None = None
         self._heading_s = -math.inf
         self._prev = np.zeros(3)  # last output, world frame
@@ -135,15 +136,27 @@ class Driver:
         self.stopped_for_shutdown = False
 
     # -- inputs ---------------------------------------------------------------------------------
-    def command(self, v_world: np.ndarray, received_s: float) -> None:
-        """The newest world-frame command ``[vx, vy, omega]`` (3,) and when it was received [s]."""
+    def command(self, v_world: np.ndarray, received_s: float, k: int | None = None) -> bool:
+        """The newest world-frame command ``[vx, vy, omega]`` (3,), when it was received [s] and
+        the step k it belongs to.
+
+        A command of an older step than the one held is refused (returns False): over a
+        best-effort link a late datagram can arrive after its successor, and must not replace
+        it. Once the held command is older than the deadman, any step is taken again (the
+        fleet restarted its step count).
+        """
         v = np.asarray(v_world, dtype=float)
         if v.shape != (3,):
             raise ValueError(f"v_world: expected shape (3,), got {v.shape}")
         if not np.all(np.isfinite(v)):
             raise ValueError("v_world: must be finite")
+        fresh = float(received_s) - self._cmd_s <= self.deadman_s
+        if k is not None and self._cmd_k is not None and k < self._cmd_k and fresh:
+            return False
         self._cmd = v.copy()
         self._cmd_s = float(received_s)
+        self._cmd_k = k
+        return True
 
     def set_heading(self, heading_rad: float, received_s: float) -> None:
         if not math.isfinite(heading_rad):

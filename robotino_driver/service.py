@@ -80,6 +80,7 @@ class DriverCounters:
     posts_failed: int = 0  # POSTs not accepted (robot unreachable, backing off, or an error reply)
     commands: int = 0  # commands accepted
     commands_rejected: int = 0  # cmd payloads rejected by the decoder or of another robot
+    commands_out_of_order: int = 0  # commands of an older step than the one held, arriving late: ignored
     poses: int = 0  # pose frames used to align the heading
     poses_rejected: int = 0
     limited: int = 0  # steps where a velocity or acceleration limit changed the command
@@ -197,8 +198,10 @@ class DriverService:
             # received at recv_time_s (wall clock): its age in the driver's monotonic clock
             received = now - max(0.0, wall - rec.recv_time_s)
             with self._lock:
-                self.driver.command(np.array([msg.velocity[0], msg.velocity[1], 0.0]), received)
-                self.counters.commands += 1
+                if self.driver.command(np.array([msg.velocity[0], msg.velocity[1], 0.0]), received, msg.k):
+                    self.counters.commands += 1
+                else:  # an older step's command arriving after a newer one: never applied
+                    self.counters.commands_out_of_order += 1
         for rec in pose_sub.take():
             frame = rec.msg
             if not isinstance(frame, PoseFrame):

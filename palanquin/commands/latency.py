@@ -99,7 +99,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "link beside the TCP one, so the hot keys travel best-effort over UDP")
     sw.add_argument("--condition", action="append", metavar="D,J,P,L,O",
                     help="exactly this network condition: delay ms, jitter ms, loss, burst length, outage s "
-                    "(repeatable; replaces the product of --delay-ms/--jitter-ms/--loss/--burst-len/--outage-s)")
+                    "(repeatable; replaces the product of --delay-ms, --jitter-ms, --loss, --burst-len "
+                    "and --outage-s)")
     sw.add_argument("--iterations", type=int, help="IDMPC n_max (default: the fleet's)")
     sw.add_argument("--duration", type=float, help="simulated duration per run [s] (default: 1 s of warm-up "
                     "plus 200 steps, at most 11 s)")
@@ -380,7 +381,8 @@ def _sweep(args: argparse.Namespace) -> int:
     outages = floats(args.outage_s, "--outage-s", ge=0)
     transports = [t.strip() for t in args.transport.split(",") if t.strip()]
     if not transports or any(t not in ("tcp", "udp") for t in transports):
-        raise ConfigError("command line", "--transport", f"must be tcp, udp or tcp,udp, got {args.transport!r}")
+        raise ConfigError("command line", "--transport",
+                          f"must be tcp, udp or tcp,udp, got {args.transport!r}")
     conditions = None
     if args.condition:
         conditions = []

@@ -25,7 +25,8 @@ COLUMNS = (
     "compute_ms", "cpu_ms", "frame_age_ms", "cores",
     "com_rms_m", "formation_rms_m", "max_slip_m", "delivered", "model_ms", "model_p99_ms",
     "relay_held_chunks", "transport", "burst_len", "outage_s", "outage_k", "outage_excursion_m",
-    "outage_formation_max_m", "messages_expected", "messages_late", "messages_lost", "met_losses_covered", "out",
+    "outage_formation_max_m", "messages_expected", "messages_late", "messages_lost", "met_losses_covered",
+    "out",
 )
 MET_FRACTION = 0.99  # "met its deadline in at least 99 % of steps"
 
@@ -37,20 +38,23 @@ def met_deadline(step_p99_ms: float, deadline_ms: float, miss_fraction: float) -
     return step_p99_ms <= deadline_ms and miss_fraction <= 1.0 - MET_FRACTION
 
 
-Condition = tuple[float, float, float, float, float, str]
+Condition = tuple  # (delay_ms, jitter_ms, loss), or with burst_len, outage_s, transport after them
 
 
 def condition(row: Mapping) -> Condition:
-    """A row's network condition (delay_ms, jitter_ms, loss, burst_len, outage_s, transport);
-    rows written before the last three existed read as 0, 0, "tcp"."""
-    return (float(row["delay_ms"]), float(row["jitter_ms"]), float(row["loss"]),
-            float(row.get("burst_len") or 0.0), float(row.get("outage_s") or 0.0),
-            str(row.get("transport") or "tcp"))
+    """A row's network condition: (delay_ms, jitter_ms, loss), and when any of them is not the
+    default (0, 0, "tcp"; also for rows written before they existed) also (burst_len, outage_s,
+    transport)."""
+    base = (float(row["delay_ms"]), float(row["jitter_ms"]), float(row["loss"]))
+    extra = (float(row.get("burst_len") or 0.0), float(row.get("outage_s") or 0.0),
+             str(row.get("transport") or "tcp"))
+    return base if extra == (0.0, 0.0, "tcp") else base + extra
 
 
 def describe(cond: Condition) -> str:
-    """A condition in words: 'delay 50 ms, jitter 10 ms, loss 5 %[, bursts of 4][, outage 0.3 s][, udp]'."""
-    d, j, p, b, o, t = cond
+    """A condition in words: 'delay 50 ms, jitter 10 ms, loss 5 %[ in bursts of 4][, outage 0.3 s][, hot keys
+    over UDP]'."""
+    d, j, p, b, o, t = (*cond, 0.0, 0.0, "tcp") if len(cond) == 3 else cond
     text = f"delay {d:g} ms, jitter {j:g} ms, loss {100 * p:g} %"
     text += f" in bursts of {b:g}" if b else ""
     text += f", outage {o:g} s" if o else ""
@@ -125,8 +129,8 @@ def write_results(rows: Sequence[Mapping], out: Path, *, meta: Mapping | None = 
         "criterion": f"p99 step critical path <= slot_fraction x T_s and <= "
                      f"{100 * (1 - MET_FRACTION):g} % of robot-steps with a deadline miss",
         "shortest_ts_s": [
-            {"scheme": s, "delay_ms": c[0], "jitter_ms": c[1], "loss": c[2], "burst_len": c[3],
-             "outage_s": c[4], "transport": c[5], "ts_s": ts}
+            {"scheme": s, **dict(zip(("delay_ms", "jitter_ms", "loss", "burst_len", "outage_s", "transport"),
+                                     c, strict=False)), "ts_s": ts}
             for (s, c), ts in sorted(best.items())
         ],
         "statements": statements(rows),

@@ -654,3 +654,47 @@ def rebuild(out: str | Path, *, warmup_s: float = WARMUP_S, cores: float | None 
     meta_out = _meta(str(meta.get("scenario", "")), direction, base_hop_s, n_max, warmup_s)
     write_results(rows, out, meta=meta_out)
     return rows
+
+
+def run_lossy(
+    scenario: str,
+    *,
+    scheme: str,
+    imp: Impairment,
+    out: str | Path,
+    transport: str = "udp",
+    duration_s: float | None = None,
+    iterations: int | None = None,
+    seed: int = 0,
+    swarm: Callable[..., Mapping] | None = None,
+) -> dict:
+    """One real-time swarm run with ``imp`` on both directions of every agent's link.
+
+    The agents reach the sim (a router) only through their own relay: a UdpRelay in front of
+    the sim's mixed-reliability endpoint (``transport="udp"``) or a TcpRelay (``"tcp"``). UDP
+    relays keep each direction in order (``reorder=False``, as on Wi-Fi). Returns the swarm's
+    summary plus ``relays``: per agent the datagrams (or TCP segments) each direction lost.
+    """
+    if transport not in TRANSPORTS:
+        raise ValueError(f"transport: must be one of {', '.join(TRANSPORTS)}, got {transport!r}")
+    if swarm is None:
+        from palanquin.swarm import run_swarm as swarm
+    relays: list[TcpRelay | UdpRelay] = []
+    link = dataclasses.replace(imp, reorder=False) if transport == "udp" else imp
+
+    def connect_via(endpoint: str) -> str:
+        address, _, metadata = endpoint.partition("?")
+        kind = UdpRelay if endpoint.startswith("udp/") else TcpRelay
+        relay = kind(parse_hostport(address), link, link, seed=seed + len(relays)).start()
+        relays.append(relay)
+        return relay.endpoint + (f"?{metadata}" if metadata else "")
+
+    try:
+        summary = dict(swarm(scenario, scheme=scheme, iterations=iterations, lockstep=False,
+                             duration_s=duration_s, connect_via=connect_via, out=out, udp=transport == "udp"))
+    finally:
+        for r in relays:
+            r.stop()
+    summary["relays"] = [{"transport": transport, "up": dataclasses.asdict(r.stats.up),
+                          "down": dataclasses.asdict(r.stats.down)} for r in relays]
+    return summary

@@ -115,7 +115,8 @@ def test_best_effort_hot_keys_go_over_udp_only_and_reliable_keys_over_tcp_only(p
     count = 100
     bus = pair.clients[0]
     # a pose frame is a hot key: best-effort, so Zenoh puts it on the udp link, both hops
-    assert _deliver(pair, lambda k: bus.publish(keys.pose(FLEET), _frame(k)), keys.pose(FLEET), count) >= 0.95 * count
+    got = _deliver(pair, lambda k: bus.publish(keys.pose(FLEET), _frame(k)), keys.pose(FLEET), count)
+    assert got >= 0.95 * count
     hot = pair.delta
     frame_bytes = count * len(encode(_frame(0), fleet=FLEET, seq=0, send_time_s=0.0))
     for tcp_d, udp_d in hot:  # publisher's link (up) and subscriber's link (down) alike
@@ -123,7 +124,8 @@ def test_best_effort_hot_keys_go_over_udp_only_and_reliable_keys_over_tcp_only(p
         assert tcp_d < 0.05 * udp_d  # keep-alives and acks only
     # a mission Path is not hot: reliable, over the tcp link, none of it over udp
     mission = np.tile(np.array([[1.0, 2.0]]), (40, 1))
-    got = _deliver(pair, lambda k: bus.publish(keys.path(FLEET), Path(-1, k, mission)), keys.path(FLEET), count)
+    got = _deliver(pair, lambda k: bus.publish(keys.path(FLEET), Path(-1, k, mission)), keys.path(FLEET),
+                   count)
     assert got == count
     for tcp_d, udp_d in pair.delta:
         assert tcp_d >= count * mission.nbytes

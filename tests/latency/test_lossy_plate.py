@@ -1,0 +1,44 @@
+"""Plate transport through relays that lose 5 % of the datagrams in bursts on every link (issue 16).
+
+A shortened real-time run of `plate_transport` (five agents, the simulator with the plate, the
+navigator's references, paths and maps) per scheme: every agent reaches the simulator only
+through its own UdpRelay in front of the simulator's mixed-reliability endpoint, both directions
+losing 5 % in Gilbert-Elliott bursts of 4 datagrams on average. The full run and its formation
+error against the loss-free run are in docs/results.md ("Lossy links").
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from palanquin.latency.relay import Impairment
+from palanquin.latency.sweep import run_lossy
+
+DURATION_S = 4.0  # simulated: the formation sets off with the plate; the full run is 130 s
+BURSTS = Impairment(loss=0.05, burst_len=4.0)
+
+
+@pytest.fixture(scope="module", params=["sdmpc", "idmpc"])
+def run(request, tmp_path_factory) -> dict:
+    out = tmp_path_factory.mktemp(f"plate-{request.param}")
+    return run_lossy("plate_transport", scheme=request.param, imp=BURSTS, out=Path(out) / "run",
+                     duration_s=DURATION_S, iterations=2 if request.param == "idmpc" else None)
+
+
+def test_the_plate_rides_on_through_burst_loss_on_every_link(run):
+    plate = run["plate"]
+    assert plate["dropped"] is False
+    assert plate["min_active_contacts"] == 5  # no robot lost its contact under the plate
+    assert run["collisions"]["total"] == 0
+
+
+def test_the_losses_happened_on_every_link_and_went_to_the_candidates(run):
+    relays = run["relays"]
+    assert len(relays) == 5 and all(r["transport"] == "udp" for r in relays)
+    for r in relays:  # every agent's link lost datagrams both ways, none overflowed
+        assert r["up"]["lost"] > 0 and r["down"]["lost"] > 0
+        assert r["up"]["overflow"] == 0 and r["down"]["overflow"] == 0
+        assert 0.0 < r["up"]["lost"] / r["up"]["chunks"] < 0.2
+    assert run["candidates_used"] > 0  # what was lost, the shifted candidates stood in for
