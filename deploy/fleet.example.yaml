@@ -49,8 +49,18 @@ network:
   # if the rendezvous goes down. For the secure set-up (TLS, passwords, access control) use the
   # client configuration instead: docs/deploy.md, "Secure network".
   mode: peer
-  listen: ["tcp/0.0.0.0:0"]
-  connect: ["tcp/192.168.10.2:7447"]
+  # udp/...?rel=1;mixed_rel=1 (the lab default, from docs/results.md "Lossy links"): Zenoh's
+  # mixed-reliability link, one QUIC connection over UDP with the reliable keys on a stream and
+  # the hot keys (frames, plans, iterates, references, commands) as datagrams. Over TCP a lost
+  # segment holds every later message for >= 200 ms: with 5 % loss at 50 ms IDMPC met T_s = 0.2 s
+  # only this way. The rendezvous listens on both (deploy/zenoh/router.json5); use
+  # "tcp/192.168.10.2:7447" where UDP is blocked.
+  listen: ["udp/0.0.0.0:0?rel=1;mixed_rel=1"]
+  connect: ["udp/192.168.10.2:7447?rel=1;mixed_rel=1"]
+  hot_reliability: best_effort  # hot keys best-effort: a lost one costs itself, its candidate covers it
+  max_links: 2             # a tcp and a udp link may coexist per peer pair (both ends need >= 2)
+  connect_timeout_s: 10.0  # a client retries udp/ and quic/ endpoints this long (a lossy link loses handshakes)
+  shared_memory: false     # off: the robots are separate hosts
   multicast_scouting: false  # Wi-Fi multicast is unreliable; endpoints are explicit
   lease_s: 3.0             # a silent peer is dropped after 3 s (Zenoh's default is 10 s)
   pose_max_age_s: 0.5      # stop when the newest pose is older (2.5 T_s)

@@ -83,6 +83,11 @@ class Impairment:
     burst_len : float
         Mean length L of a run of losses [packets] (Gilbert-Elliott); 0: independent losses.
         Needs L >= p / (1 - p) (the chain's entry probability is at most 1).
+    burst_s : float
+        Instead of ``burst_len``: the channel's bad periods last ``burst_s`` on average [s]
+        (a continuous-time Gilbert-Elliott chain, stepped by the time between packets): a fade
+        takes the packets sent during it, however many; an idle link does not stay bad for
+        more packets. 0: not used.
     outage_at_s, outage_s : float
         An outage of ``outage_s`` [s] starting ``outage_at_s`` [s] after the relay's start
         (``outage_s`` 0: none).
@@ -98,6 +103,7 @@ class Impairment:
     rto_min_ms: float = 200.0
     mss_bytes: int = 1448
     burst_len: float = 0.0
+    burst_s: float = 0.0
     outage_at_s: float = 0.0
     outage_s: float = 0.0
     reorder: bool = True
@@ -111,10 +117,12 @@ class Impairment:
             raise ValueError(f"loss: must be in [0, 1), got {self.loss}")
         if self.mss_bytes < 1:
             raise ValueError(f"mss_bytes: must be >= 1, got {self.mss_bytes}")
-        for name in ("burst_len", "outage_at_s", "outage_s"):
+        for name in ("burst_len", "burst_s", "outage_at_s", "outage_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name}: must be finite and >= 0, got {value}")
+        if self.burst_len > 0.0 and self.burst_s > 0.0:
+            raise ValueError("burst_len and burst_s: give one of them, not both")
         if self.burst_len > 0.0 and self.loss > 0.0 and self.enter_bad > 1.0:
             raise ValueError(f"burst_len: must be >= loss / (1 - loss) = {self.loss / (1.0 - self.loss):.3g} "
                              f"for a loss of {self.loss:g}, got {self.burst_len:g}")
@@ -157,6 +165,7 @@ class Delays:
         self._j_s = imp.jitter_ms / 1000.0
         self._last_release_s = -math.inf
         self._bad = False  # Gilbert-Elliott state
+        self._last_draw_s = -math.inf  # when the continuous-time chain was last stepped
         self.outage: tuple[float, float] | None = None  # [start, end) on the caller's clock [s]
         self.lost_segments = 0  # lost transmissions (a chunk lost twice counts 2)
         self.held_chunks = 0  # chunks held for at least one retransmission
@@ -171,12 +180,23 @@ class Delays:
     def in_outage(self, at_s: float | None) -> bool:
         return self.outage is not None and at_s is not None and self.outage[0] <= at_s < self.outage[1]
 
-    def lose(self) -> bool:
+    def lose(self, at_s: float | None = None) -> bool:
         """One packet's loss draw: independent with probability p, or the Gilbert-Elliott chain's
-        next state (stepped once per packet: bad = lost)."""
+        next state (stepped once per packet, or with ``burst_s`` over the time since the last
+        packet, ``at_s`` [s] on the caller's clock: bad = lost)."""
         p = self.imp.loss
         if p == 0.0:
             return False
+        if self.imp.burst_s > 0.0:
+            # continuous time: leave bad at rate mu = 1 / burst_s, enter at lambda = p mu / (1 - p);
+            # over dt, P(bad | bad) = p + (1 - p) e^{-(lambda + mu) dt}, P(bad | good) = p (1 - e^{..})
+            t = self._last_draw_s if at_s is None else float(at_s)
+            dt = max(0.0, t - self._last_draw_s) if math.isfinite(self._last_draw_s) else math.inf
+            self._last_draw_s = t
+            decay = math.exp(-dt / (self.imp.burst_s * (1.0 - p))) if math.isfinite(dt) else 0.0
+            stay = p + (1.0 - p) * decay if self._bad else p * (1.0 - decay)
+            self._bad = bool(self.rng.random() < stay)
+            return self._bad
         if self.imp.burst_len == 0.0:
             return bool(self.rng.random() < p)
         u = self.rng.random()
@@ -199,11 +219,11 @@ class Delays:
         segments = max(1, math.ceil(nbytes / self.imp.mss_bytes))
         if outage:
             self.outage_lost += 1
-        elif self.imp.burst_len == 0.0:
+        elif self.imp.burst_len == 0.0 and self.imp.burst_s == 0.0:
             # P(some segment of the chunk lost) = 1 - (1 - p)^segments
             if self.rng.random() >= 1.0 - (1.0 - p) ** segments:
                 return 0.0
-        elif not any([self.lose() for _ in range(segments)]):  # every segment steps the chain
+        elif not any([self.lose(at_s) for _ in range(segments)]):  # every segment steps the chain
             return 0.0
         self.held_chunks += 1
         extra, rto = 0.0, self.imp.rto_s()
@@ -214,7 +234,7 @@ class Delays:
                 self.outage_lost += 1
                 rto *= 2.0
                 continue
-            if not self.lose():  # the retransmission got through
+            if not self.lose(None if at_s is None else at_s + extra):  # the retransmission got through
                 break
             rto *= 2.0
         return extra
@@ -233,7 +253,7 @@ class Delays:
             self.lost_segments += 1
             self.outage_lost += 1
             return None
-        if self.lose():
+        if self.lose(arrival_s):
             self.lost_segments += 1
             return None
         release = arrival_s + self.transit_s()

@@ -86,7 +86,9 @@ def router() -> Iterator[int]:
 def fleet_file(tmp_path: Path, zenoh_port: int, robotino_url: str) -> str:
     """deploy/fleet.example.yaml with the lab addresses replaced by the local test servers."""
     text = EXAMPLE.read_text()
-    text = text.replace('connect: ["tcp/192.168.10.2:7447"]', f'connect: ["tcp/127.0.0.1:{zenoh_port}"]')
+    text = text.replace('connect: ["udp/192.168.10.2:7447?rel=1;mixed_rel=1"]',
+                        f'connect: ["tcp/127.0.0.1:{zenoh_port}"]')  # the test router listens on tcp
+    text = text.replace('listen: ["udp/0.0.0.0:0?rel=1;mixed_rel=1"]', 'listen: ["tcp/127.0.0.1:0"]')
     text = text.replace("robotino: http://127.0.0.1 ", f"robotino: {robotino_url} ")
     assert str(zenoh_port) in text and robotino_url in text
     path = tmp_path / "fleet.yaml"

@@ -157,6 +157,22 @@ def test_gilbert_elliott_loss_rate_and_mean_burst_length_are_the_analytic_ones(p
     assert abs(np.mean(runs == 1) - r) < 5 * np.sqrt(r * (1 - r) / runs.size)
 
 
+@pytest.mark.parametrize("spacing_s", [0.005, 0.05, 0.5])
+def test_continuous_time_bursts_last_burst_s_however_dense_the_traffic(spacing_s):
+    p, burst_s = 0.05, 0.05
+    d = Delays(Impairment(loss=p, burst_s=burst_s), np.random.default_rng(11))
+    n = 200_000
+    lost = np.array([d.lose(i * spacing_s) for i in range(n)])
+    runs = _runs(lost)
+    # the chain sampled every spacing_s: P(bad -> bad) = p + (1 - p) exp(-dt / (burst_s (1 - p)))
+    stay = p + (1 - p) * np.exp(-spacing_s / (burst_s * (1 - p)))
+    enter = p * (1 - np.exp(-spacing_s / (burst_s * (1 - p))))
+    rho = stay - enter
+    assert abs(lost.mean() - p) < 5 * np.sqrt(p * (1 - p) * (1 + rho) / (1 - rho) / n)
+    r = 1 - stay  # runs are geometric with mean 1 / (1 - P(bad -> bad)) packets
+    assert abs(runs.mean() - 1 / r) < 5 * np.sqrt(1 - r) / r / np.sqrt(runs.size)
+
+
 def test_independent_losses_have_the_bernoulli_burst_length():
     p = 0.05
     d = Delays(Impairment(loss=p), np.random.default_rng(3))

@@ -3,7 +3,7 @@
 A shortened real-time run of `plate_transport` (five agents, the simulator with the plate, the
 navigator's references, paths and maps) per scheme: every agent reaches the simulator only
 through its own UdpRelay in front of the simulator's mixed-reliability endpoint, both directions
-losing 5 % in Gilbert-Elliott bursts of 4 datagrams on average. The full run and its formation
+losing 5 % in Gilbert-Elliott bursts (fades of 50 ms on average). The full run and its formation
 error against the loss-free run are in docs/results.md ("Lossy links").
 """
 
@@ -17,7 +17,7 @@ from palanquin.latency.relay import Impairment
 from palanquin.latency.sweep import run_lossy
 
 DURATION_S = 4.0  # simulated: the formation sets off with the plate; the full run is 130 s
-BURSTS = Impairment(loss=0.05, burst_len=4.0)
+BURSTS = Impairment(loss=0.05, burst_s=0.05)  # fades of 50 ms on average (continuous-time Gilbert-Elliott)
 
 
 @pytest.fixture(scope="module", params=["sdmpc", "idmpc"])
