@@ -35,7 +35,8 @@ def test_router_config_keeps_the_files_settings_and_forces_router_mode(tmp_path:
     assert get(cfg, "transport/link/tx/lease") == 3000
 
     cfg = router_config(str(ZENOH_DIR / "router.json5"))
-    assert get(cfg, "listen/endpoints") == ["tcp/0.0.0.0:7447", "udp/0.0.0.0:7447?mixed_rel=1;rel=1"]  # Zenoh sorts metadata
+    # Zenoh sorts the endpoint metadata
+    assert get(cfg, "listen/endpoints") == ["tcp/0.0.0.0:7447", "udp/0.0.0.0:7447?mixed_rel=1;rel=1"]
 
 
 def test_router_config_rejects_a_missing_or_broken_file(tmp_path: Path) -> None:

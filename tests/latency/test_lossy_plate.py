@@ -17,7 +17,7 @@ from palanquin.latency.relay import Impairment
 from palanquin.latency.sweep import run_lossy
 
 DURATION_S = 4.0  # simulated: the formation sets off with the plate; the full run is 130 s
-BURSTS = Impairment(loss=0.05, burst_s=0.05)  # fades of 50 ms on average (continuous-time Gilbert-Elliott)
+BURSTS = Impairment(loss=0.05, burst_s=0.05)  # 50 ms fades on average (continuous-time Gilbert-Elliott)
 
 
 @pytest.fixture(scope="module", params=["sdmpc", "idmpc"])
