@@ -628,6 +628,10 @@ class UdpRelay:
         self._up.outage = self._down.outage = (now, now + float(duration_s))
         return time.time()
 
+    def end_outage(self) -> None:
+        """End an outage now (datagrams arriving from now on pass again)."""
+        self._up.outage = self._down.outage = None
+
     def __enter__(self) -> UdpRelay:
         return self.start()
 

@@ -29,6 +29,14 @@ def _port() -> int:
         return s.getsockname()[1]
 
 
+def _udp_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def _frame(k: int) -> PoseFrame:
     n = N
     return PoseFrame(k, 0.0, np.zeros((n, 2)), np.zeros(n), np.zeros((n, 2)), np.ones(n), np.ones(n, bool))
@@ -214,3 +222,57 @@ def test_outage_holds_a_tcp_segment_until_the_first_retransmission_after_it(outa
     d = Delays(imp, np.random.default_rng(0))
     d.set_outage(0.0)
     assert d.retransmission_s(1000, outage_s) == 0.0  # after the outage: through at once
+
+
+def test_on_the_mixed_udp_link_an_outage_costs_the_hot_messages_sent_in_it_and_delays_nothing_else():
+    """Zenoh's mixed-reliability link (udp/...?rel=1;mixed_rel=1, the sweep's and the lab's hot
+    path), one client through a UdpRelay: pose frames published during an outage of the link are
+    gone (best-effort datagrams are not sent again), the frames after it arrive; mission paths
+    published during it all arrive (the QUIC stream retransmits them)."""
+    from contract.config.network import MIXED_RELIABILITY
+
+    udp = f"udp/127.0.0.1:{_udp_port()}"
+    dec = Decoder(FLEET, N, 10)
+    hub_net = NetworkConfig(mode="router", listen=(udp + MIXED_RELIABILITY,))
+    with ZenohBus.open(hub_net, dec, mode="router") as hub, \
+            UdpRelay(("127.0.0.1", int(udp.rsplit(":", 1)[1])), Impairment(reorder=False)) as relay, \
+            ZenohBus.open(NetworkConfig(mode="client", connect=(relay.endpoint + MIXED_RELIABILITY,)), dec,
+                          mode="client") as bus:
+        links = sorted(str(link.reliability) for link in bus.session.info.links())
+        assert links == ["Reliability.BEST_EFFORT", "Reliability.RELIABLE"]  # one QUIC connection, two links
+        frames = bus.subscribe(keys.pose(FLEET), depth=1000)
+        paths = bus.subscribe(keys.path(FLEET), depth=1000)
+        mission = np.ones((5, 2))
+        got: dict[str, set[int]] = {"frames": set(), "paths": set()}
+
+        def take() -> None:
+            got["frames"].update(r.msg.k for r in frames.take())
+            got["paths"].update(r.msg.k for r in paths.take())
+
+        deadline = bus.now_s() + 10.0
+        while not (got["frames"] and got["paths"]) and bus.now_s() < deadline:  # subscriptions known
+            hub.publish(keys.pose(FLEET), _frame(_WARM))
+            hub.publish(keys.path(FLEET), Path(-1, _WARM, mission))
+            bus.wait([frames, paths], bus.now_s() + 0.05)
+            take()
+        assert got["frames"] and got["paths"]
+        got = {"frames": set(), "paths": set()}
+        during = range(100, 120)
+        for k in range(0, 140):
+            if k == during.start:
+                relay.start_outage(3600.0)  # until we end it
+            if k == during.stop:
+                relay.end_outage()  # the link is back
+            hub.publish(keys.pose(FLEET), _frame(k))
+            hub.publish(keys.path(FLEET), Path(-1, k, mission))
+            _PACE.wait(0.005)
+        deadline = bus.now_s() + 10.0
+        while len(got["paths"]) < 140 and bus.now_s() < deadline:
+            bus.wait([frames, paths], bus.now_s() + 0.05)
+            take()
+        assert got["paths"] == set(range(140))  # reliable: every one, the outage's late
+        # best-effort: datagrams the relay dropped are not sent again. (QUIC may hold some
+        # datagrams while its congestion window is full and send them after the outage: late,
+        # not lost; the receivers check every message's step and age.)
+        assert set(during) - got["frames"]
+        assert got["frames"] >= set(range(0, 100)) | set(range(125, 140))  # before and after: all in
