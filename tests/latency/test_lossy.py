@@ -226,9 +226,9 @@ def test_outage_holds_a_tcp_segment_until_the_first_retransmission_after_it(outa
 
 def test_on_the_mixed_udp_link_an_outage_costs_the_hot_messages_sent_in_it_and_delays_nothing_else():
     """Zenoh's mixed-reliability link (udp/...?rel=1;mixed_rel=1, the sweep's and the lab's hot
-    path), one client through a UdpRelay: pose frames published during an outage of the link are
-    gone (best-effort datagrams are not sent again), the frames after it arrive; mission paths
-    published during it all arrive (the QUIC stream retransmits them)."""
+    path), one client through a UdpRelay: of the pose frames published during an outage of the
+    link some are lost for good (best-effort datagrams are not sent again), the frames before and
+    after it arrive; mission paths published during it all arrive (the QUIC stream retransmits)."""
     from contract.config.network import MIXED_RELIABILITY
 
     udp = f"udp/127.0.0.1:{_udp_port()}"
