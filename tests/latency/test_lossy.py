@@ -245,17 +245,19 @@ def test_on_the_mixed_udp_link_an_outage_costs_the_hot_messages_sent_in_it_and_d
         mission = np.ones((5, 2))
         got: dict[str, set[int]] = {"frames": set(), "paths": set()}
 
-        def take() -> None:
-            got["frames"].update(r.msg.k for r in frames.take())
-            got["paths"].update(r.msg.k for r in paths.take())
+        def take() -> None:  # a warm-up message may still arrive late: not counted
+            got["frames"].update(r.msg.k for r in frames.take() if r.msg.k != _WARM)
+            got["paths"].update(r.msg.k for r in paths.take() if r.msg.k != _WARM)
 
         deadline = bus.now_s() + 10.0
-        while not (got["frames"] and got["paths"]) and bus.now_s() < deadline:  # subscriptions known
+        warm = {"frames": 0, "paths": 0}
+        while not (warm["frames"] and warm["paths"]) and bus.now_s() < deadline:  # subscriptions known
             hub.publish(keys.pose(FLEET), _frame(_WARM))
             hub.publish(keys.path(FLEET), Path(-1, _WARM, mission))
             bus.wait([frames, paths], bus.now_s() + 0.05)
-            take()
-        assert got["frames"] and got["paths"]
+            warm["frames"] += len(frames.take())
+            warm["paths"] += len(paths.take())
+        assert warm["frames"] and warm["paths"]
         got = {"frames": set(), "paths": set()}
         during = range(100, 120)
         for k in range(0, 140):
