@@ -82,12 +82,22 @@ def _deliver(pair: _Pair, publish, key: str, count: int, timeout_s: float = 10.0
     sub = pair.clients[1].subscribe(key, depth=4 * count)
     got = 0
     deadline = pair.clients[1].now_s() + 10.0
+    redeclare = pair.clients[1].now_s() + 3.0
     # the subscription must be known to the publisher's side before the counted messages
     while got == 0 and pair.clients[1].now_s() < deadline:
         publish(_WARM)
         pair.clients[1].wait([sub], pair.clients[1].now_s() + 0.05)
         got = len(sub.take())
-    assert got > 0, "the subscriber never received a warm-up message"
+        if got == 0 and pair.clients[1].now_s() > redeclare:
+            # Seen about once in three runs on the loaded host after the rebase onto main: the
+            # declaration never reached the publisher (cause not established; the TCP + UDP pair
+            # has a start-up race, docs/results.md "Lossy links"). Declare it once more.
+            sub.close()
+            sub = pair.clients[1].subscribe(key, depth=4 * count)
+            redeclare = deadline
+    assert got > 0, (f"the subscriber never received a warm-up message; links {pair.links(0)} "
+                     f"{pair.links(1)}, relay bytes {[(_bytes(t), _bytes(u)) for t, u in pair.relays]}, "
+                     f"rejected {pair.clients[1].stats.rejected}")
     before = [(_bytes(t), _bytes(u)) for t, u in pair.relays]
     for k in range(count):
         publish(k)
