@@ -275,7 +275,8 @@ def open_bus(fleet: FleetConfig, args: argparse.Namespace):
                 from None
         with zenoh_errors(str(args.zenoh_config), ""):
             session = zenoh.open(conf)
-        return ZenohBus(session, decoder, queue_depth=fleet.network.queue_depth, owns_session=True)
+        return ZenohBus(session, decoder, queue_depth=fleet.network.queue_depth, owns_session=True,
+                        hot_reliability=fleet.network.hot_reliability)
     if getattr(args, "mode", None) == "client" and not (args.connect or fleet.network.connect):
         raise CommandLineError("--mode", "a client must connect to at least one endpoint (--connect)")
     with zenoh_errors(*session_source(fleet, args)):

@@ -105,6 +105,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     rl.add_argument("--jitter-ms", type=ms, default=0.0, help="uniform jitter half-width [ms]")
     rl.add_argument("--loss", type=Number(ge=0.0, lt=1.0), default=0.0,
                     help="loss probability per segment/datagram")
+    rl.add_argument("--burst-len", type=Number(ge=0.0, le=1000.0), default=0.0,
+                    help="mean length of a run of losses [packets] (Gilbert-Elliott; 0: independent)")
     rl.add_argument("--rto-min-ms", type=ms, default=200.0, help="TCP minimum RTO [ms] (Linux 200)")
     rl.add_argument("--direction", choices=("both", "up", "down"), default="both",
                     help="impair both directions (default), only towards the target, or only back")
@@ -123,6 +125,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sw.add_argument("--jitter-ms", type=DELAY_MS, default="0,10",
                     help="jitter half-widths [ms]")
     sw.add_argument("--loss", type=NumberList(ge=0.0, lt=1.0), default="0,0.01", help="loss probabilities")
+    sw.add_argument("--burst-len", type=NumberList(ge=0.0, le=1000.0), default="0",
+                    help="mean loss-run lengths [packets] (Gilbert-Elliott; 0: independent losses)")
+    sw.add_argument("--outage-s", type=NumberList(ge=0.0, le=60.0), default="0",
+                    help="outage lengths of one robot's link [s] (0: none)")
+    sw.add_argument("--transport", default="tcp", help="tcp, udp or both (comma-separated): udp adds a UDP "
+                    "link beside the TCP one, so the hot keys travel best-effort over UDP")
+    sw.add_argument("--condition", action="append", metavar="D,J,P,L,O",
+                    help="exactly this network condition: delay ms, jitter ms, loss, burst length, outage s "
+                    "(repeatable; replaces the product of --delay-ms, --jitter-ms, --loss, --burst-len "
+                    "and --outage-s)")
     sw.add_argument("--iterations", type=ITERATIONS, help="IDMPC n_max (default: the fleet's)")
     sw.add_argument("--duration", type=DURATION,
                     help="simulated duration per run [s] (default: 1 s of warm-up "
@@ -341,7 +353,7 @@ def _relay(args: argparse.Namespace) -> int:
 
     try:
         imp = Impairment(delay_ms=args.delay_ms, jitter_ms=args.jitter_ms, loss=args.loss,
-                         rto_min_ms=args.rto_min_ms)
+                         rto_min_ms=args.rto_min_ms, burst_len=args.burst_len)
     except ValueError as exc:
         flag = "--" + str(exc).split(":")[0].replace("_", "-")
         raise ConfigError("command line", flag, str(exc)) from None
@@ -378,9 +390,36 @@ def _sweep(args: argparse.Namespace) -> int:
     from palanquin.latency.sweep import run_sweep
 
     ts, delays, jitters, losses = args.ts, args.delay_ms, args.jitter_ms, args.loss
+    bursts, outages = args.burst_len, args.outage_s
+    transports = [t.strip() for t in args.transport.split(",") if t.strip()]
+    if not transports or any(t not in ("tcp", "udp") for t in transports):
+        raise ConfigError("command line", "--transport",
+                          f"must be tcp, udp or tcp,udp, got {args.transport!r}")
+    conditions = None
+    if args.condition:
+        conditions = []
+        for j, text in enumerate(args.condition):
+            try:
+                values = NumberList(ge=0.0, le=60_000.0)(text)
+            except argparse.ArgumentTypeError as exc:
+                raise ConfigError("command line", f"--condition[{j}]", str(exc)) from None
+            if len(values) != 5 or values[2] >= 1.0:
+                raise ConfigError("command line", f"--condition[{j}]", "must be five numbers D,J,P,L,O with "
+                                  f"0 <= P < 1, got {text!r}")
+            conditions.append(values)
+    from palanquin.latency.relay import Impairment
+
+    for d, j, p, b, o in conditions or [(0.0, 0.0, p, b, 0.0) for p in losses for b in bursts]:
+        try:
+            Impairment(delay_ms=d, jitter_ms=j, loss=p, burst_len=b, outage_s=o)
+        except ValueError as exc:
+            raise ConfigError("command line", "--burst-len" if "burst" in str(exc) else "--condition",
+                              str(exc)) from None
     t0 = time.monotonic()
     rows = run_sweep(args.scenario, schemes=_schemes(args.scheme), ts_s=ts, delays_ms=delays,
-                     jitters_ms=jitters, losses=losses, iterations=args.iterations, duration_s=args.duration,
+                     jitters_ms=jitters, losses=losses, burst_lens=bursts, outages_s=outages,
+                     transports=transports, conditions=conditions,
+                     iterations=args.iterations, duration_s=args.duration,
                      out=args.out, direction=args.direction, seed=args.seed, warmup_s=args.warmup_s,
                      progress=lambda s: print(s, flush=True))
     from palanquin.latency.report import statements

@@ -24,8 +24,18 @@ Per direction an :class:`Impairment` gives delay d, jitter j and loss probabilit
   retransmission (exponential backoff). A chunk of L bytes is ``ceil(L / mss)`` segments, each
   lost with probability p, so it is held when any of them is: probability
   ``1 - (1 - p)^ceil(L/mss)``. Lost ACKs are not modelled.
-- **UDP** datagrams are delayed independently (they may be reordered, as netem does) and
-  dropped with probability p.
+- **UDP** datagrams are delayed independently (they may be reordered, as netem does; with
+  ``reorder=False`` each direction keeps its order, as a Wi-Fi link does) and dropped with
+  probability p.
+- **Bursts** (Gilbert-Elliott, ``burst_len`` L > 0): losses come in runs, as on Wi-Fi. A
+  two-state Markov chain per direction, stepped once per TCP segment or datagram: in the bad
+  state every packet is lost, in the good state none. Leaving bad has probability 1 / L and
+  entering it p / (L (1 - p)), so the stationary loss rate is p and a run of losses lasts L
+  packets on average (geometric). ``burst_len`` 0: independent losses with probability p.
+- **Outage** (``outage_s`` > 0): every packet of both directions that would be sent in
+  [t0 + outage_at_s, t0 + outage_at_s + outage_s) is lost, t0 = the relay's start: all traffic
+  of one robot gone for a while. UDP datagrams are dropped; a TCP segment is retransmitted with
+  exponential backoff until a retransmission falls after the outage (and survives p).
 - **Bounded.** At most ``max_buffer_bytes`` per TCP direction are held; beyond that the relay
   stops reading, so the sender's TCP flow control pushes back (as a full queue would). The
   UDP relay drops datagrams beyond ``max_queue`` held ones and counts them.
@@ -70,6 +80,21 @@ class Impairment:
         Minimum TCP retransmission timeout [ms] (Linux: 200).
     mss_bytes : int
         TCP segment size used to turn a chunk into segments (1448 on Ethernet with timestamps).
+    burst_len : float
+        Mean length L of a run of losses [packets] (Gilbert-Elliott); 0: independent losses.
+        Needs L >= p / (1 - p) (the chain's entry probability is at most 1).
+    burst_s : float
+        Instead of ``burst_len``: the channel's bad periods last ``burst_s`` on average [s]
+        (a continuous-time Gilbert-Elliott chain, stepped by the time between packets): a fade
+        takes the packets sent during it, however many; an idle link does not stay bad for
+        more packets. 0: not used.
+    outage_at_s, outage_s : float
+        An outage of ``outage_s`` [s] starting ``outage_at_s`` [s] after the relay's start
+        (``outage_s`` 0: none).
+    reorder : bool
+        UDP only: jittered datagrams may overtake each other (netem's default); False keeps each
+        direction in order, release_i = max(arrival_i + transit_i, release_{i-1}), as a Wi-Fi
+        link does (802.11 delivers a flow in order; its delay varies, its order does not).
     """
 
     delay_ms: float = 0.0
@@ -77,6 +102,11 @@ class Impairment:
     loss: float = 0.0
     rto_min_ms: float = 200.0
     mss_bytes: int = 1448
+    burst_len: float = 0.0
+    burst_s: float = 0.0
+    outage_at_s: float = 0.0
+    outage_s: float = 0.0
+    reorder: bool = True
 
     def __post_init__(self) -> None:
         for name in ("delay_ms", "jitter_ms", "rto_min_ms"):
@@ -87,10 +117,31 @@ class Impairment:
             raise ValueError(f"loss: must be in [0, 1), got {self.loss}")
         if self.mss_bytes < 1:
             raise ValueError(f"mss_bytes: must be >= 1, got {self.mss_bytes}")
+        for name in ("burst_len", "burst_s", "outage_at_s", "outage_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name}: must be finite and >= 0, got {value}")
+        if self.burst_len > 0.0 and self.burst_s > 0.0:
+            raise ValueError("burst_len and burst_s: give one of them, not both")
+        if self.burst_len > 0.0 and self.loss > 0.0 and self.enter_bad > 1.0:
+            raise ValueError(f"burst_len: must be >= loss / (1 - loss) = {self.loss / (1.0 - self.loss):.3g} "
+                             f"for a loss of {self.loss:g}, got {self.burst_len:g}")
 
     @property
     def is_null(self) -> bool:
-        return self.delay_ms == 0.0 and self.jitter_ms == 0.0 and self.loss == 0.0
+        return self.delay_ms == 0.0 and self.jitter_ms == 0.0 and self.loss == 0.0 and self.outage_s == 0.0
+
+    @property
+    def enter_bad(self) -> float:
+        """Gilbert-Elliott P(good -> bad) = p / (L (1 - p)), so that P(bad) = p (0 without bursts)."""
+        if self.burst_len == 0.0 or self.loss == 0.0:
+            return 0.0
+        return self.loss / (self.burst_len * (1.0 - self.loss))
+
+    @property
+    def leave_bad(self) -> float:
+        """Gilbert-Elliott P(bad -> good) = 1 / L: runs of losses last L packets on average."""
+        return 1.0 / self.burst_len if self.burst_len > 0.0 else 1.0
 
     def rto_s(self) -> float:
         """First retransmission timeout of the emulated path [s]: rto_min + 2 d."""
@@ -113,8 +164,44 @@ class Delays:
         self._d_s = imp.delay_ms / 1000.0
         self._j_s = imp.jitter_ms / 1000.0
         self._last_release_s = -math.inf
+        self._bad = False  # Gilbert-Elliott state
+        self._last_draw_s = -math.inf  # when the continuous-time chain was last stepped
+        self.outage: tuple[float, float] | None = None  # [start, end) on the caller's clock [s]
         self.lost_segments = 0  # lost transmissions (a chunk lost twice counts 2)
         self.held_chunks = 0  # chunks held for at least one retransmission
+        self.outage_lost = 0  # of which lost to the outage
+
+    def set_outage(self, start_s: float) -> None:
+        """Place the impairment's outage at ``start_s + outage_at_s`` on the caller's clock."""
+        if self.imp.outage_s > 0.0:
+            t0 = start_s + self.imp.outage_at_s
+            self.outage = (t0, t0 + self.imp.outage_s)
+
+    def in_outage(self, at_s: float | None) -> bool:
+        return self.outage is not None and at_s is not None and self.outage[0] <= at_s < self.outage[1]
+
+    def lose(self, at_s: float | None = None) -> bool:
+        """One packet's loss draw: independent with probability p, or the Gilbert-Elliott chain's
+        next state (stepped once per packet, or with ``burst_s`` over the time since the last
+        packet, ``at_s`` [s] on the caller's clock: bad = lost)."""
+        p = self.imp.loss
+        if p == 0.0:
+            return False
+        if self.imp.burst_s > 0.0:
+            # continuous time: leave bad at rate mu = 1 / burst_s, enter at lambda = p mu / (1 - p);
+            # over dt, P(bad | bad) = p + (1 - p) e^{-(lambda + mu) dt}, P(bad | good) = p (1 - e^{..})
+            t = self._last_draw_s if at_s is None else float(at_s)
+            dt = max(0.0, t - self._last_draw_s) if math.isfinite(self._last_draw_s) else math.inf
+            self._last_draw_s = t
+            decay = math.exp(-dt / (self.imp.burst_s * (1.0 - p))) if math.isfinite(dt) else 0.0
+            stay = p + (1.0 - p) * decay if self._bad else p * (1.0 - decay)
+            self._bad = bool(self.rng.random() < stay)
+            return self._bad
+        if self.imp.burst_len == 0.0:
+            return bool(self.rng.random() < p)
+        u = self.rng.random()
+        self._bad = u >= self.imp.leave_bad if self._bad else u < self.imp.enter_bad
+        return self._bad
 
     def transit_s(self) -> float:
         """d + U(-j, j), clipped at 0 [s]."""
@@ -122,21 +209,32 @@ class Delays:
             return self._d_s
         return max(0.0, self._d_s + float(self.rng.uniform(-self._j_s, self._j_s)))
 
-    def retransmission_s(self, nbytes: int) -> float:
-        """Extra hold [s] of a chunk of ``nbytes`` from lost segments (0 when none is lost)."""
+    def retransmission_s(self, nbytes: int, at_s: float | None = None) -> float:
+        """Extra hold [s] of a chunk of ``nbytes`` sent at ``at_s`` from lost segments (0 when
+        none is lost); ``at_s`` only matters for an outage."""
         p = self.imp.loss
-        if p == 0.0:
+        outage = self.in_outage(at_s)
+        if p == 0.0 and not outage:
             return 0.0
         segments = max(1, math.ceil(nbytes / self.imp.mss_bytes))
-        # P(some segment of the chunk lost) = 1 - (1 - p)^segments
-        if self.rng.random() >= 1.0 - (1.0 - p) ** segments:
+        if outage:
+            self.outage_lost += 1
+        elif self.imp.burst_len == 0.0 and self.imp.burst_s == 0.0:
+            # P(some segment of the chunk lost) = 1 - (1 - p)^segments
+            if self.rng.random() >= 1.0 - (1.0 - p) ** segments:
+                return 0.0
+        elif not any([self.lose(at_s) for _ in range(segments)]):  # every segment steps the chain
             return 0.0
         self.held_chunks += 1
         extra, rto = 0.0, self.imp.rto_s()
         for _ in range(_MAX_BACKOFFS):
             extra += rto
             self.lost_segments += 1
-            if self.rng.random() >= p:  # the retransmission got through
+            if at_s is not None and self.in_outage(at_s + extra):
+                self.outage_lost += 1
+                rto *= 2.0
+                continue
+            if not self.lose(None if at_s is None else at_s + extra):  # the retransmission got through
                 break
             rto *= 2.0
         return extra
@@ -144,16 +242,25 @@ class Delays:
     def tcp_release_s(self, arrival_s: float, nbytes: int) -> float:
         """When a TCP chunk that arrived at ``arrival_s`` may be written on (in order)."""
         # release_i = max(arrival_i + transit_i + retransmission_i, release_{i-1})
-        release = max(arrival_s + self.transit_s() + self.retransmission_s(nbytes), self._last_release_s)
+        release = max(arrival_s + self.transit_s() + self.retransmission_s(nbytes, arrival_s),
+                      self._last_release_s)
         self._last_release_s = release
         return release
 
     def udp_release_s(self, arrival_s: float) -> float | None:
         """When a datagram may be sent on, or None when it is lost."""
-        if self.imp.loss > 0.0 and self.rng.random() < self.imp.loss:
+        if self.in_outage(arrival_s):
+            self.lost_segments += 1
+            self.outage_lost += 1
+            return None
+        if self.lose(arrival_s):
             self.lost_segments += 1
             return None
-        return arrival_s + self.transit_s()
+        release = arrival_s + self.transit_s()
+        if not self.imp.reorder:
+            release = max(release, self._last_release_s)
+            self._last_release_s = release
+        return release
 
 
 @dataclass
@@ -265,11 +372,15 @@ class _Connection:
         self._closed = False
         self._half = 0
         seeds = np.random.SeedSequence([relay.seed, index]).spawn(2)
+        delays = (Delays(relay.upstream, np.random.default_rng(seeds[0])),
+                  Delays(relay.downstream, np.random.default_rng(seeds[1])))
+        for d in delays:
+            d.set_outage(relay.started_s)
+            if relay.outage_window is not None:
+                d.outage = relay.outage_window
         self.pumps = (
-            _Pump(self, client, upstream, Delays(relay.upstream, np.random.default_rng(seeds[0])),
-                  relay.stats.up, relay.max_buffer_bytes, relay._lock),
-            _Pump(self, upstream, client, Delays(relay.downstream, np.random.default_rng(seeds[1])),
-                  relay.stats.down, relay.max_buffer_bytes, relay._lock),
+            _Pump(self, client, upstream, delays[0], relay.stats.up, relay.max_buffer_bytes, relay._lock),
+            _Pump(self, upstream, client, delays[1], relay.stats.down, relay.max_buffer_bytes, relay._lock),
         )
 
     def start(self) -> None:
@@ -349,6 +460,9 @@ class TcpRelay:
         self._thread = threading.Thread(target=self._accept, daemon=True, name="tcp-relay")
         self._stopped = threading.Event()
         self._started = False
+        self.started_s = time.monotonic()  # t0 of the outage (reset by start())
+        self.started_wall_s = time.time()
+        self.outage_window: tuple[float, float] | None = None  # set by start_outage()
 
     @property
     def address(self) -> tuple[str, int]:
@@ -363,6 +477,7 @@ class TcpRelay:
     def start(self) -> TcpRelay:
         if not self._started:
             self._started = True
+            self.started_s, self.started_wall_s = time.monotonic(), time.time()
             self._thread.start()
         return self
 
@@ -381,6 +496,18 @@ class TcpRelay:
             c.close()
         self._wake_r.close()
         self._wake_w.close()
+
+    def start_outage(self, duration_s: float) -> float:
+        """Lose every packet of both directions from now for ``duration_s`` [s] (live connections
+        and later ones); returns the outage's start on the wall clock [s]."""
+        now = time.monotonic()
+        self.outage_window = (now, now + float(duration_s))
+        with self._lock:
+            conns = list(self._connections)
+        for conn in conns:
+            for pump in conn.pumps:
+                pump.delays.outage = self.outage_window
+        return time.time()
 
     def __enter__(self) -> TcpRelay:
         return self.start()
@@ -447,6 +574,7 @@ class UdpRelay:
         seeds = np.random.SeedSequence([int(seed), 0]).spawn(2)
         self._up = Delays(self.upstream, np.random.default_rng(seeds[0]))
         self._down = Delays(self.downstream, np.random.default_rng(seeds[1]))
+        self.started_s, self.started_wall_s = time.monotonic(), time.time()
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind(listen)
         self._peers: dict[tuple[str, int], socket.socket] = {}  # client address -> its socket
@@ -474,6 +602,9 @@ class UdpRelay:
     def start(self) -> UdpRelay:
         if not self._started:
             self._started = True
+            self.started_s, self.started_wall_s = time.monotonic(), time.time()
+            self._up.set_outage(self.started_s)
+            self._down.set_outage(self.started_s)
             for t in self._threads:
                 t.start()
         return self
@@ -490,6 +621,16 @@ class UdpRelay:
                 t.join(timeout=5.0)
         for s in [self._sock, *self._peers.values(), self._wake_r, self._wake_w]:
             s.close()
+
+    def start_outage(self, duration_s: float) -> float:
+        """As :meth:`TcpRelay.start_outage`: every datagram of both directions lost from now."""
+        now = time.monotonic()
+        self._up.outage = self._down.outage = (now, now + float(duration_s))
+        return time.time()
+
+    def end_outage(self) -> None:
+        """End an outage now (datagrams arriving from now on pass again)."""
+        self._up.outage = self._down.outage = None
 
     def __enter__(self) -> UdpRelay:
         return self.start()
