@@ -513,6 +513,8 @@ def plan_swarm(
     with_localization: bool = False,
     with_driver: bool = False,
     record: bool = False,
+    robots: int | None = None,
+    formation: str | None = None,
 ) -> tuple[SwarmPlan, ScenarioConfig]:
     """Load and check the scenario and overrides (ConfigError on bad input); the children's
     arguments. Returns ``(plan, scenario)``, ``scenario`` with the overrides applied."""
@@ -522,6 +524,10 @@ def plan_swarm(
     from contract.config.scenario import load_scenario
 
     scenario = load_scenario(scenario_name_or_path)
+    if robots is not None or formation is not None:  # --robots N [--formation SHAPE]
+        from contract.config.scenario import with_robots
+
+        scenario = with_robots(scenario, robots or scenario.fleet.n, formation)
     # The same overrides as the children apply (so bad ones fail here, before any process).
     fleet = scenario.fleet.with_scheme(scheme, iterations, ts_s)
     if duration_s is not None and not duration_s > 0:
@@ -551,6 +557,8 @@ def plan_swarm(
     common.append("--lockstep" if lockstep else "--realtime")
     if ts_s is not None:
         common += ["--ts", repr(float(ts_s))]
+    if robots is not None or formation is not None:
+        common += ["--robots", str(fleet.n), "--formation", fleet.formation.shape]
     sim_args = ["--duration", repr(float(duration_s))] if duration_s is not None else []
     sim_args += ["--with-localization"] if with_localization else []
     sim_args += ["--with-driver"] if with_driver else []
@@ -589,6 +597,8 @@ def run_swarm(
     with_driver: bool = False,
     record: bool = False,
     udp: bool = False,
+    robots: int | None = None,
+    formation: str | None = None,
 ) -> dict:
     """Run a scenario as a swarm of processes and return the run's summary (as in summary.json).
 
@@ -634,6 +644,9 @@ def run_swarm(
     record : bool
         A ``palanquin record`` process, started before the agents (the swarm waits for its token),
         writes every message of the run to ``out/run.mcap`` (docs/recording.md).
+    robots, formation : optional
+        Run the scenario with a generated formation of this many robots and this shape
+        (``--robots``/``--formation``, :func:`contract.config.scenario.with_robots`).
 
     Returns
     -------
@@ -657,6 +670,7 @@ def run_swarm(
         extra_sim_args=(*extra_sim_args, *(("--mode", "router") if connect_via is not None else ())),
         extra_agent_args=extra_agent_args, with_localization=with_localization, with_driver=with_driver,
         record=record,
+        robots=robots, formation=formation,
     )
     if udp:
         listen = (*listen, f"udp/127.0.0.1:{free_udp_port()}{MIXED_RELIABILITY}")

@@ -4,7 +4,8 @@ One fleet file describes a real (or simulated) formation. Its top-level keys::
 
     fleet: lab-a            # name; also the Zenoh key prefix palanquin/<fleet>/...
     robot: {...}            # model (1) and limits, common to all robots
-    robots: [{id, marker, offset}, ...]
+    robots: [{id, marker, offset}, ...]   # or generated for any N:
+    formation: {shape, robots, spacing_m} # (config/formation.py)
     controller: {...}       # T_s, H, scheme and the weights of both schemes
     network: {...}          # deadlines and Zenoh endpoints       (config/network.py)
     camera: {...}           # overhead camera and calibration     (config/camera.py)
@@ -25,6 +26,7 @@ import numpy as np
 
 from contract.config.camera import CameraConfig, parse_camera
 from contract.config.driver import DriverConfig, parse_driver
+from contract.config.formation import FormationSpec, formation_offsets_m, front_left, plate_size_m
 from contract.config.loader import ConfigError, Section, read_yaml, resolve
 from contract.config.navigation import NavigationConfig, parse_navigation
 from contract.config.network import NetworkConfig, parse_network
@@ -167,6 +169,7 @@ class FleetConfig:
     navigation: NavigationConfig | None = None  # None: track the mission's setpoint directly
     source: str = "<defaults>"
     recording: RecordingConfig = field(default_factory=RecordingConfig)
+    formation: FormationSpec | None = None  # what generated the robots (None: listed one by one)
 
     @property
     def n(self) -> int:
@@ -191,6 +194,48 @@ class FleetConfig:
         """Robot indices in the solve order of Algorithm 1."""
         ids = self.controller.sdmpc.order or self.ids
         return tuple(self.index(i) for i in ids)
+
+    def with_robots(self, n: int, shape: str | None = None) -> FleetConfig:
+        """A copy with a generated formation of ``n`` robots (command line ``--robots``).
+
+        The shape and spacing are the fleet's ``formation:`` section's, or for a fleet listed
+        robot by robot a grid at its closest neighbour distance. Robots r1 ... rN, markers
+        1 ... N, in the shape's solve order; with navigation, the mapping robot is the front
+        left one and the plate is resized with the overhang it had over the old formation.
+        """
+        old = self.offsets_m
+        try:
+            if self.formation is not None:
+                spec = replace(self.formation, robots=n, shape=shape or self.formation.shape)
+            else:
+                gaps = np.linalg.norm(old[:, None] - old[None], axis=2) + np.diag(np.full(len(old), np.inf))
+                spec = FormationSpec(shape=shape or "grid", robots=n, spacing_m=float(gaps.min()))
+        except ValueError as exc:  # the spec checks n and the shape
+            raise ConfigError("command line", "--robots", str(exc).split(": ", 1)[-1]) from None
+        offsets = formation_offsets_m(spec)
+        robots = tuple(RobotSpec(f"r{i + 1}", i + 1, offsets[i]) for i in range(n))
+        ctrl = replace(self.controller, sdmpc=replace(self.controller.sdmpc, order=()))
+        nav = self.navigation
+        if nav is not None:
+            plate = nav.plate_size_m
+            scaling = nav.scaling
+            if plate is not None:
+                from contract.support import minimum_supported_scale
+
+                overhang = min(0.5 * np.asarray(plate) - np.abs(old).max(axis=0))
+                plate = plate_size_m(offsets, max(overhang, 0.0))
+                try:
+                    smallest = minimum_supported_scale(
+                        offsets, 0.5 * np.asarray(plate), contact_radius_m=0.0,
+                        support_margin_m=nav.support_margin_m, max_overhang_m=nav.max_overhang_m)
+                except ValueError as exc:
+                    raise ConfigError("command line", "--robots", f"{n} robots in a {spec.shape} cannot "
+                                      f"carry a rectangular plate: {exc}") from None
+                # A bigger formation shrunk as far overhangs its plate more: it shrinks less.
+                smallest = float(np.ceil(smallest * 100) / 100)
+                scaling = replace(scaling, min_scale=max(scaling.min_scale, smallest))
+            nav = replace(nav, mapper=robots[front_left(offsets)].id, plate_size_m=plate, scaling=scaling)
+        return replace(self, robots=robots, controller=ctrl, navigation=nav, formation=spec)
 
     def with_scheme(
         self, scheme: str | None = None, iterations: int | None = None, ts_s: float | None = None
@@ -236,7 +281,15 @@ def parse_fleet(section: Section) -> FleetConfig:
     if not _ID.match(name):
         raise section.error("fleet", "must be 1-32 letters, digits, '_' or '-' (it is a key chunk)")
     robot = _parse_robot_model(section.section("robot", {}))
-    robots = _parse_robots(section)
+    formation = None
+    if section.has("formation"):
+        if section.has("robots"):
+            raise section.error("formation", "give either robots (listed) or formation (generated), not both")
+        formation = _parse_formation(section.section("formation"), robot.diameter_m)
+        offsets = formation_offsets_m(formation)
+        robots = tuple(RobotSpec(f"r{i + 1}", i + 1, offsets[i]) for i in range(formation.robots))
+    else:
+        robots = _parse_robots(section)
     controller = _parse_controller(section.section("controller", {}), robots)
     of = controller.offset_free
     if of.force_max_n >= robot.u_max_n:
@@ -256,14 +309,29 @@ def parse_fleet(section: Section) -> FleetConfig:
                                       0.5 * robot.diameter_m)
     section.done()
     return FleetConfig(name, robots, robot, controller, network, camera, driver, navigation, section.file,
-                       recording=recording)
+                       recording=recording, formation=formation)
+
+
+def _parse_formation(s: Section, diameter_m: float) -> FormationSpec:
+    d = FormationSpec()
+    shape = s.string("shape", d.shape, choices=("grid", "ring", "two_rows"))
+    n = s.integer("robots", d.robots, ge=2, le=64)
+    spacing = s.number("spacing_m", d.spacing_m, gt=0.0)
+    s.done()
+    spec = FormationSpec(shape, n, spacing)
+    r = formation_offsets_m(spec)
+    closest = float(np.min(np.linalg.norm(r[:, None] - r[None], axis=2)[np.triu_indices(n, 1)]))
+    if closest <= diameter_m:
+        raise s.error("spacing_m", f"robots {closest:.3f} m apart would touch (diameter {diameter_m} m)")
+    return spec
 
 
 def load_fleet(path: str | Path) -> FleetConfig:
     """Load and validate a fleet file.
 
     ``extends: OTHER`` (a file name next to this one, or a built-in fleet) takes OTHER's keys
-    first; this file's keys replace them, mappings merged key by key."""
+    first; this file's keys replace them, mappings merged key by key (a ``formation:`` here
+    replaces OTHER's ``robots:``)."""
     path = Path(path)
     data = read_yaml(path)
     seen = {path.resolve()}
@@ -279,7 +347,10 @@ def load_fleet(path: str | Path) -> FleetConfig:
         if base_path.resolve() in seen:
             raise ConfigError(str(path), "extends", f"cycle through {base_path}")
         seen.add(base_path.resolve())
-        data = _merged(read_yaml(base_path), data)
+        base = read_yaml(base_path)
+        if "formation" in data and "robots" not in data:  # a generated formation replaces the list
+            base = {k: v for k, v in base.items() if k != "robots"}
+        data = _merged(base, data)
     return parse_fleet(Section(data, str(path)))
 
 

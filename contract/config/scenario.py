@@ -20,11 +20,12 @@ Built-in scenarios and fleets live in ``contract/data`` and are found by name.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from contract.config.fleet import FleetConfig, load_fleet
+from contract.config.formation import plate_size_m as plate_size_for
 from contract.config.loader import ConfigError, Section, as_vector, read_yaml, resolve
 from contract.config.world import (
     PhysicsConfig,
@@ -195,3 +196,43 @@ def _check_plate_rests(s: Section, start: np.ndarray, fleet: FleetConfig, plate:
     ok, reason = supports_hold(local, np.zeros(2))
     if not ok:
         raise s.error(key, f"the plate does not rest on at least three non-aligned robots: {reason}")
+
+
+def with_robots(scenario: ScenarioConfig, n: int, shape: str | None = None) -> ScenarioConfig:
+    """The scenario for ``n`` robots (command line ``--robots``): the fleet's formation
+    generated for ``n`` (:meth:`FleetConfig.with_robots`); robots that started in formation
+    start in the new one around the same COM, robots that started elsewhere (formation
+    acquisition) start scattered, at 1.5 times the formation's size turned by 90 degrees; a
+    plate keeps its overhang, areal mass and element size; every robot that had a sensor
+    type and every new one has it if all did. Checked like a scenario file."""
+    old = scenario.fleet
+    fleet = old.with_robots(n, shape)
+    com = scenario.start_m.mean(axis=0)
+    in_formation = np.allclose(scenario.start_m - com, old.offsets_m, atol=1e-6)
+    offsets = fleet.offsets_m
+    start = com + (offsets if in_formation else 1.5 * np.column_stack([-offsets[:, 1], offsets[:, 0]]))
+    plate = scenario.plate
+    if plate is not None:
+        ext_old = old.offsets_m.max(axis=0) - old.offsets_m.min(axis=0)
+        overhang = max(0.5 * min(np.asarray(plate.size_m) - ext_old), 0.0)
+        size = plate_size_for(offsets, overhang)
+        ratio = np.asarray(size) / np.asarray(plate.size_m)
+        mesh = tuple(max(2, int(round(m * r))) for m, r in zip(plate.mesh, ratio, strict=True))
+        plate = replace(plate, size_m=size, mass_kg=plate.mass_kg * float(np.prod(ratio)), mesh=mesh,
+                        pose=None)
+
+    def sensors_for(robots: tuple[str, ...]) -> tuple[str, ...]:
+        if set(robots) >= set(old.ids):
+            return fleet.ids
+        return tuple(r for r in robots if r in fleet.ids)
+
+    scanner, infrared = scenario.sensors.scanner, scenario.sensors.infrared
+    sensors = replace(scenario.sensors, scanner=replace(scanner, robots=sensors_for(scanner.robots)),
+                      infrared=replace(infrared, robots=sensors_for(infrared.robots)))
+    s = Section({}, "command line", "--robots")
+    _check_no_overlap(s, start, fleet)
+    _check_clear_of_obstacles(s, start, fleet, scenario.world)
+    if plate is not None:
+        _check_plate_rests(s, start, fleet, plate)
+    return replace(scenario, name=f"{scenario.name}-{n}", fleet=fleet, start_m=start, plate=plate,
+                   sensors=sensors)

@@ -19,9 +19,16 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from contract.config.fleet import ITERATIONS_MAX, SCHEMES, TS_MAX_S, TS_MIN_S, FleetConfig, load_fleet
+from contract.config.formation import SHAPES
 from contract.config.loader import ConfigError
 from contract.config.network import endpoint_problem
-from contract.config.scenario import DURATION_MAX_S, ScenarioConfig, duration_problem, load_scenario
+from contract.config.scenario import (
+    DURATION_MAX_S,
+    ScenarioConfig,
+    duration_problem,
+    load_scenario,
+    with_robots,
+)
 
 # Ranges of command-line values that the configuration does not already bound.
 WAIT_MAX_S = 86_400.0  # timeouts and measurement durations [s]: a day
@@ -212,6 +219,21 @@ def add_scheme_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ts", type=TS, help="override the sampling time T_s [s]")
 
 
+def add_formation_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robots", type=int, metavar="N",
+                   help="run the scenario with a generated formation of N robots (3-20 measured)")
+    p.add_argument("--formation", choices=SHAPES,
+                   help="the generated formation's shape (default: the fleet's, else grid)")
+
+
+def with_formation(scenario: ScenarioConfig, args: argparse.Namespace) -> ScenarioConfig:
+    """The scenario with --robots/--formation applied (unchanged without them)."""
+    robots, shape = getattr(args, "robots", None), getattr(args, "formation", None)
+    if robots is None and shape is None:
+        return scenario
+    return with_robots(scenario, robots or scenario.fleet.n, shape)
+
+
 def add_network_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mode", choices=("peer", "client", "router"),
                    help="Zenoh mode, overriding the fleet's network.mode (a client reaches others only "
@@ -239,7 +261,7 @@ def scheme_overrides(fleet: FleetConfig, args: argparse.Namespace) -> FleetConfi
 
 def load_scenario_with(args: argparse.Namespace, name: str) -> ScenarioConfig:
     """The scenario, with --config replacing its fleet (same robot ids) and the overrides."""
-    scenario = load_scenario(name)
+    scenario = with_formation(load_scenario(name), args)
     fleet = scenario.fleet
     config = getattr(args, "config", None)
     if config is not None:

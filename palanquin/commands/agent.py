@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from palanquin.commands._common import (
+    add_formation_args,
     add_mode_args,
     add_network_args,
     add_scheme_args,
@@ -25,6 +26,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_scheme_args(p)
     add_mode_args(p, default_lockstep=False)
     add_network_args(p)
+    add_formation_args(p)
     p.set_defaults(func=main)
 
 

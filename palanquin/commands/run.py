@@ -9,7 +9,14 @@ from pathlib import Path
 
 from contract.config.fleet import SCHEMES
 from contract.config.scenario import load_scenario
-from palanquin.commands._common import DURATION, ITERATIONS, check_duration, output_dir
+from palanquin.commands._common import (
+    DURATION,
+    ITERATIONS,
+    add_formation_args,
+    check_duration,
+    output_dir,
+    with_formation,
+)
 
 log = logging.getLogger("palanquin.run")
 
@@ -25,11 +32,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=output_dir, help="run directory (default runs/<scenario>-<scheme>)")
     p.add_argument("--record", action="store_true",
                    help="also write every message of the run to DIR/run.mcap (docs/recording.md)")
+    add_formation_args(p)
     p.set_defaults(func=main)
 
 
 def main(args: argparse.Namespace) -> int:
-    scenario = load_scenario(args.scenario)
+    scenario = with_formation(load_scenario(args.scenario), args)
     fleet = scenario.fleet.with_scheme(args.scheme, args.iterations)
     if args.offset_free is not None:
         fleet = fleet.with_offset_free(args.offset_free == "on")

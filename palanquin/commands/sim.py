@@ -8,6 +8,7 @@ from pathlib import Path
 from palanquin.commands._common import (
     DURATION,
     TIMEOUT,
+    add_formation_args,
     add_mode_args,
     add_network_args,
     add_scheme_args,
@@ -27,6 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_scheme_args(p)
     add_mode_args(p, default_lockstep=True)
     add_network_args(p)
+    add_formation_args(p)
     p.add_argument("--duration", type=DURATION, help="simulated duration [s] (default: the scenario's)")
     p.add_argument("--start-timeout", type=TIMEOUT, default=60.0, help="wait this long for all agents [s]")
     p.add_argument("--out", type=output_dir, help="run directory (default runs/<scenario>-<scheme>-swarm)")

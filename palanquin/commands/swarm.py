@@ -20,6 +20,7 @@ from palanquin.commands._common import (
     TIMEOUT,
     TS,
     Endpoints,
+    add_formation_args,
     load_scenario_with,
     output_dir,
 )
@@ -60,6 +61,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--record", action="store_true",
                    help="write every message of the run (and Foxglove channels derived from them) to "
                    "DIR/run.mcap; see docs/recording.md")
+    add_formation_args(p)
     p.set_defaults(func=main)
 
 
@@ -76,6 +78,7 @@ def main(args: argparse.Namespace) -> int:
             duration_s=args.duration, ts_s=args.ts, listen=tuple(args.listen), out=args.out,
             timeout_s=args.timeout, with_localization=args.with_localization, with_driver=args.with_driver,
             record=args.record,
+            robots=args.robots, formation=args.formation,
         )
     except SwarmInterrupted as exc:
         print(f"palanquin swarm: {exc}", file=sys.stderr)
