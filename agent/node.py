@@ -14,6 +14,14 @@ Either way the generator, once resumed, uses what has arrived and replaces what 
 the shifted previous plan (the candidate of both algorithms), and counts it. The same code
 thus runs in one process and across processes, which is why their trajectories agree.
 
+With navigation, the mapping robot computes Reference(k+1) from frame k once its command k
+is out (``navigation.reference_ahead``; in real time at the end of step k's time budget, when
+the formation's solves are over): the others find it waiting when frame k+1 arrives, so no
+robot waits for the navigation. The one difference: the poses and scans behind Reference(k+1)
+are those of step k, one T_s older than the frame it is used with. Without a reference made
+ahead (the first step, after a stop, or ``reference_ahead: false``) it is computed from the
+frame itself before anyone solves.
+
 Safety: the robot is held at zero velocity while the newest pose is older than
 ``network.pose_max_age_s`` (real time only), while a neighbour's liveliness token is absent,
 and while no mission path has arrived.
@@ -139,6 +147,9 @@ class AgentNode:
         self._peer_keys = {keys.alive(name, "agent", rid) for rid in fleet.ids}
         self.counters = Counters()
         self._telemetry_held: tuple[float | None, Telemetry] | None = None  # (due, message)
+        # (due, frame k, its scans): Reference(k+1) still to make
+        self._nav_held: tuple[float | None, PoseFrame, dict[tuple[int, bool], Scan]] | None = None
+        self._nav_scans: dict[tuple[int, bool], Scan] = {}
         self.path: Path | None = None
         self._iterate_buffer: dict[tuple[int, int, int], Iterate] = {}
         self._stopped = True  # until the formation is complete and a mission has arrived
@@ -194,6 +205,7 @@ class AgentNode:
         self._refs.clear()
         self._last_ref = None
         self._scan_held.clear()
+        self._nav_held = None  # a Reference(k+1) still to make from the old epoch's frame
 
     def _admit(self, msg: Message, kind: type, k: int, robot: int | None = None) -> bool:
         """Whether ``msg`` is a ``kind`` of robot ``robot`` (None: any) for a step within the
@@ -282,10 +294,13 @@ class AgentNode:
             else:
                 self.bus.reject(Reason.BAD_HEADER)
 
-    def _navigate(self, frame: PoseFrame) -> Generator[Wait, None, ReferenceMsg]:
-        """The navigator's part of a step: map, plan, scale, time; publish the reference."""
+    def _scans_of(self, frame: PoseFrame) -> Generator[Wait, None, dict[tuple[int, bool], Scan]]:
+        """The scans the navigation of frame ``frame.k`` uses: every robot's latest of step
+        <= k (taken when the step starts: in lockstep the next step's scans may arrive while
+        this robot is still at work). Lockstep waits for the mapping robot's laser scan of
+        step k, which the simulator sends before the frame."""
         mapper_laser = (self.index, True)
-        if self.lockstep:  # the simulator sends scans before the frame: wait for this step's
+        if self.lockstep:
             def scan_in() -> bool:
                 self._take_scans()
                 held = self._scan_held.get(mapper_laser)
@@ -294,20 +309,26 @@ class AgentNode:
             if not scan_in():
                 yield Wait(scan_in, None, (self.scans[mapper_laser],))
         self._take_scans()
+        return {key: scan for key, scan in self._scan_held.items() if scan.k <= frame.k}
+
+    def _navigate(self, frame: PoseFrame, scans: dict[tuple[int, bool], Scan], k_ref: int,
+                  predicted_m: np.ndarray | None) -> ReferenceMsg:
+        """The navigator's work: map, plan, scale and time from frame ``frame.k``, its scans and
+        the predicted positions (N, H+1, 2) of the last plans; publish it as Reference(``k_ref``)
+        (``frame.k``, or ``frame.k + 1`` when made ahead)."""
         radius = 0.5 * self.fleet.robot.diameter_m
         closest = np.full(self.n, np.inf)
-        for (j, laser), scan in self._scan_held.items():
-            if scan.k <= frame.k:
-                closest[j] = min(closest[j], closest_range_m(scan, radius, laser))
+        for (j, laser), scan in scans.items():
+            closest[j] = min(closest[j], closest_range_m(scan, radius, laser))
         com = frame.positions.mean(axis=0)
         if self.navigator is None:
             self.navigator = Navigator(self.fleet, com, self.path.waypoints_m)
-        e_f, e_t = self._predicted_errors()
-        laser_scan = self._scan_held.get(mapper_laser)
+        e_f, e_t = self._predicted_errors(predicted_m)
+        laser_scan = scans.get((self.index, True))
         if laser_scan is not None and laser_scan.k != frame.k and self.lockstep:
             laser_scan = None
         nav = self.navigator.step(com, frame.positions, closest, laser_scan, e_f, e_t)
-        msg = ReferenceMsg(self.index, frame.k, nav.com_m, nav.scale)
+        msg = ReferenceMsg(self.index, k_ref, nav.com_m, nav.scale)
         self.bus.publish(keys.reference(self.fleet.name), msg)
         if nav.path_m is not None:
             self.bus.publish(keys.path(self.fleet.name), Path(self.index, frame.k, nav.path_m))
@@ -316,10 +337,14 @@ class AgentNode:
             self.bus.publish(keys.map_(self.fleet.name), Map(self.index, frame.k, polys))
         return msg
 
-    def _predicted_errors(self) -> tuple[np.ndarray | float, np.ndarray | float]:
+    def _predicted_positions(self) -> np.ndarray | None:
+        """Everyone's predicted positions (N, H+1, 2) from the controllers' last plans, or None."""
+        return self.core.predicted_positions() if hasattr(self.core, "predicted_positions") else None
+
+    def _predicted_errors(self, pred: np.ndarray | None) -> tuple[np.ndarray | float, np.ndarray | float]:
         """The MPC's predicted formation and tracking errors over the horizon, from the last
-        step's plans (all robots') against the last reference; 0 before there is one."""
-        pred = self.core.predicted_positions() if hasattr(self.core, "predicted_positions") else None
+        step's plans (all robots', ``pred`` (N, H+1, 2)) against the last reference; 0 before
+        there is one."""
         ref = self._last_ref
         if pred is None or ref is None:
             return 0.0, 0.0
@@ -334,10 +359,13 @@ class AgentNode:
         """This step's reference: the mission's setpoint, or the navigator's Reference(k)."""
         if self.nav_cfg is None:
             return self.reference()
-        own = None
         if self.is_navigator:
-            own = yield from self._navigate(frame)
-            self._refs[frame.k] = own
+            scans = yield from self._scans_of(frame)
+            if frame.k not in self._refs:
+                # Not made ahead (the first step, after a stop, or reference_ahead off): now,
+                # from this frame, while the others wait for it.
+                self._refs[frame.k] = self._navigate(frame, scans, frame.k, self._predicted_positions())
+            self._nav_scans = scans
 
         def ref_in() -> bool:
             self._take_references()
@@ -472,7 +500,34 @@ class AgentNode:
             self.bus.publish(self.key_cmd, cmd)
             commanded_s = self.bus.wall_s()
         self._telemetry(frame, t_start, wall_start, solve_s, wait_s, last, commanded_s)
+        if self.is_navigator and self.nav_cfg.reference_ahead:
+            self._nav_held = (self._deadline(t_start, 1.0), frame, self._nav_scans)
+            if self.lockstep:
+                self._navigate_ahead()
         return cmd
+
+    # -- navigation ahead: Reference(k+1) from frame k, after command k ------------------------
+    def _navigate_ahead(self) -> None:
+        """Reference(k+1) from frame k, its scans and the plans this robot holds at the end of
+        its step k — the same plans as at the start of step k+1, so the predicted errors are
+        those the reference would be timed with there (no plan is taken in between)."""
+        _, frame, scans = self._nav_held
+        self._nav_held = None
+        self._refs[frame.k + 1] = self._navigate(frame, scans, frame.k + 1, self._predicted_positions())
+
+    @property
+    def navigation_due_s(self) -> float | None:
+        """When the held navigation runs (bus clock, real time), or None if none is held."""
+        return None if self._nav_held is None else self._nav_held[0]
+
+    def navigate_ahead_if_due(self, now_s: float | None = None) -> None:
+        """Real time: compute and publish Reference(k+1) if its time has come at ``now_s`` (the
+        end of step k's budget, when the formation's solves are over and the CPU is free), or
+        at once (None: the next frame is in)."""
+        held = self._nav_held
+        if held is None or (now_s is not None and held[0] is not None and now_s < held[0]):
+            return
+        self._navigate_ahead()
 
     def _deadline(self, t_start: float, fraction: float) -> float | None:
         """End of the given share of this step's time budget (None in lockstep)."""

@@ -3,7 +3,8 @@
 A thin loop around :class:`agent.node.AgentNode`: wait for the next pose frame, run the
 node's step generator with real waits (until each wait's deadline in real time, until the
 lockstep timeout in lockstep), ping the systemd watchdog from the loop itself, send the
-step's telemetry when its time budget is over, and hold the robot at zero velocity when no
+step's telemetry and (the mapping robot) compute the next step's reference when its time
+budget is over, and hold the robot at zero velocity when no
 pose has arrived for ``network.pose_max_age_s``.
 
 A stall of the process itself (SIGSTOP and SIGCONT, a long GC pause, a swapped-out process)
@@ -90,9 +91,10 @@ def main(
             t_loop = bus.now_s()
             notifier.watchdog()
             responder.poll()
-            until, due = bus.now_s() + 0.25, node.telemetry_due_s
-            bus.wait([node.poses, sim, responder.subscription], until if due is None else min(until, due))
+            due = (bus.now_s() + 0.25, node.telemetry_due_s, node.navigation_due_s)
+            bus.wait([node.poses, sim, responder.subscription], min(t for t in due if t is not None))
             node.flush_telemetry(bus.now_s())
+            node.navigate_ahead_if_due(bus.now_s())  # the mapping robot's Reference(k+1)
             responder.poll()
             stalled_since(t_loop)  # during the wait
             present = bool(sim.alive())
@@ -104,6 +106,7 @@ def main(
             frame = node.next_frame()
             if frame is not None:
                 node.flush_telemetry()  # the previous step's, if its budget has not run out yet
+                node.navigate_ahead_if_due()  # likewise this step's reference, if not done yet
                 if node.counters.epochs != epochs:
                     log.warning("pose source restarted or jumped: k=%d (was %d); controllers restarted",
                                 frame.k, last_k)

@@ -112,6 +112,7 @@ class SimNode:
         self.commands = bus.subscribe(keys.cmd(name, "*"), depth=16 * self.n)
         self.telemetry = bus.subscribe(keys.robot(name, "*", "telemetry"), depth=16 * self.n)
         self.references = bus.subscribe(keys.reference(name), depth=16)
+        self._refs_ahead: dict[int, Reference] = {}  # references of this step and later, by k
         self.paths = bus.subscribe(keys.path(name), depth=16)
         self.maps = bus.subscribe(keys.map_(name), depth=16)
         self.sensor_keys = [(i, "scanner", keys.laser(name, rid)) for i, rid in enumerate(fleet.ids)
@@ -208,9 +209,13 @@ class SimNode:
 
     def _navigation_in(self) -> None:
         """Record what the navigator sent: this step's reference, new paths and maps."""
-        for r in self.references.take():
-            if isinstance(r.msg, Reference) and r.msg.k == self.sim.k:
-                self.recorder.navigated(r.msg.com_m[0], r.msg.scale[0] * self.fleet.offsets_m, r.msg.scale[0])
+        for r in self.references.take():  # Reference(k+1) may come during step k (made ahead)
+            if isinstance(r.msg, Reference) and r.msg.k >= self.sim.k:
+                self._refs_ahead[r.msg.k] = r.msg
+        ref = self._refs_ahead.pop(self.sim.k, None)
+        self._refs_ahead = {k: m for k, m in self._refs_ahead.items() if k > self.sim.k}
+        if ref is not None:
+            self.recorder.navigated(ref.com_m[0], ref.scale[0] * self.fleet.offsets_m, ref.scale[0])
         for r in self.paths.take():
             if isinstance(r.msg, PathMsg) and r.msg.robot >= 0:
                 self.recorder.paths.append((r.msg.k, np.array(r.msg.waypoints_m)))

@@ -108,6 +108,9 @@ class NavigationConfig:
     support_margin_m: float = 0.1  # the plate's centre stays this deep inside the contacts' hull
     max_overhang_m: float = 0.7  # no plate corner farther than this from the contacts' hull
     teammate_margin_m: float = 0.1  # scan points this close to a teammate's rim are the teammate
+    # True: Reference(k+1) is computed from frame k after command k is out, off the critical
+    # path (the sensing is one T_s older); False: from frame k+1 while every robot waits for it
+    reference_ahead: bool = True
     mapping: MappingConfig = field(default_factory=MappingConfig)
     timing: TimingConfig = field(default_factory=TimingConfig)
     scaling: ScalingConfig = field(default_factory=ScalingConfig)
@@ -165,6 +168,7 @@ def parse_navigation(s: Section, robot_ids: tuple[str, ...], offsets_m: np.ndarr
         support_margin_m=s.number("support_margin_m", d.support_margin_m, ge=0.0, le=10.0),
         max_overhang_m=s.number("max_overhang_m", d.max_overhang_m, gt=0.0, le=10.0),
         teammate_margin_m=s.number("teammate_margin_m", d.teammate_margin_m, ge=0.0, le=10.0),
+        reference_ahead=s.boolean("reference_ahead", d.reference_ahead),
         mapping=_sub(s, "mapping", MappingConfig),
         timing=_sub(s, "timing", TimingConfig),
         scaling=_sub(s, "scaling", ScalingConfig),
