@@ -120,6 +120,7 @@ class SdmpcController:
         self.u_max, self.du_max, self.v_max = rc.u_max_n, rc.du_max_n, rc.v_max_m_s
         self.q_com, self.q_form, self.r = cfg.q_com, cfg.q_formation, cfg.r_input
         self._q_com_n = self.q_com / fleet.n
+        self._linear_term_matrices(fleet.n, index, ctrl.horizon)
         h, n = self.horizon, self.n
         self.a, self.b = RobotModel(rc.mass_kg, rc.damping_ns_per_m).discrete(ctrl.ts_s)
 
@@ -170,22 +171,36 @@ class SdmpcController:
         self._two_r = 2.0 * self.r
         self._prev: SdmpcResult | None = None
 
+    def _linear_term_matrices(self, n: int, i: int, h: int) -> None:
+        """c on r_i(k), k = 1..H-1, as matrices on the flattened inputs of :meth:`linear_term`.
+
+        Gradient of (7) w.r.t. r_i(k), halved, with S the neighbours' assumed positions summed
+        and D the offsets summed (row vectors times 2x2 weights):
+            Qc/N (S/N - r_rc) - (1-1/N) Qf (S/N + Δ_i) - (1/N) Qf (S/N - (D - Δ_i))
+            = S (Qc/N - Qf)/N - r_rc Qc/N - (Δ_i - D/N) Qf;   c = 2 x that.
+        """
+        m_s = 2.0 * (self._q_com_n - self.q_form) / n
+        m_com, m_off = 2.0 * self._q_com_n, 2.0 * self.q_form
+        rows = np.eye(h + 1)[1:h]  # (H-1, H+1): step k of the cost from step k of the horizon
+        others = np.ones(n)
+        others[i] = 0.0
+        # row (k, b), column (j, k', a) of assumed (N, H+1, 2): [j != i][k' = k] m_s[a, b]
+        self._l_assumed = np.kron(others[None, :], np.kron(rows, m_s.T))  # (2(H-1), 2N(H+1))
+        self._l_com = np.kron(rows, m_com.T)  # on r_rc (H+1, 2)
+        weights = -np.full(n, 1.0 / n)
+        weights[i] += 1.0  # Δ_i - D/N
+        self._l_off = np.kron(rows, np.kron(weights[None, :], m_off.T))  # on offsets (H+1, N, 2)
+
     # -- the step ---------------------------------------------------------------------------
     def linear_term(self, x0: np.ndarray, assumed: np.ndarray, reference: Reference) -> np.ndarray:
         """c of the cost for assumed positions (N, H+1, 2) (x0 (4,) enters through b, not c)."""
-        n, i, h = self.n, self.index, self.horizon
-        # Cost steps k = 1..H-1 as slices (no fancy indexing on the hot path).
-        s = assumed[:, 1:h].sum(axis=0) - assumed[i, 1:h]  # (H-1, 2) neighbours' positions summed
-        off = reference.offsets[1:h]  # (H-1, N, 2)
-        d_i = off[:, i]
-        d_others = off.sum(axis=1) - d_i
-        # Gradient of (7) w.r.t. r_i(k), halved: Qc/N (S/N - r_rc) - (1-1/N) Qf (S/N + Δ_i)
-        #                                          - (1/N) Qf (S/N - sum_j Δ_j)
-        sn = s / n
-        g = (sn - reference.com[1:h]) @ self._q_com_n
-        g -= ((1.0 - 1.0 / n) * (sn + d_i) + (sn - d_others) / n) @ self.q_form
-        # c: 2 g on r_i(1..H-1) (the x0 terms of (7) are constants here: x0 enters via b).
-        np.multiply(g, 2.0, out=self._c_pos)
+        # Three products with the matrices of __init__ (the gradient of (7) is linear in the
+        # assumed positions, the COM reference and the offsets).
+        g = self._l_assumed @ assumed.reshape(-1)
+        g -= self._l_com @ reference.com.reshape(-1)
+        g -= self._l_off @ reference.offsets.reshape(-1)
+        # c: on r_i(1..H-1) only (the x0 terms of (7) are constants here: x0 enters via b).
+        self._c_pos[:] = g.reshape(-1, 2)
         return self._c
 
     def step(
