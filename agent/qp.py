@@ -15,6 +15,7 @@ variables: banded dynamics, two-row rate constraints).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -90,6 +91,7 @@ class DenseQP:
             self._vectors["h_u"] = np.full(self.m_in, np.inf)
         self._sizes = {"c": self.n, "x_l": self.n, "x_u": self.n, "b": self.m_eq,
                        "h_l": self.m_in, "h_u": self.m_in}
+        self._shapes = {name: (size,) for name, size in self._sizes.items() if size}  # this QP's vectors
 
     @staticmethod
     def _matrix(m) -> np.ndarray:
@@ -127,26 +129,28 @@ class DenseQP:
 
     def solve(self, **vectors: np.ndarray) -> QPResult:
         """Solve with the given vectors replaced (names: c, b, h_l, h_u, x_l, x_u)."""
-        sizes = self._sizes
+        shapes = self._shapes
         for name, value in vectors.items():
-            if value.shape != (sizes.get(name, -1),) or sizes[name] == 0:
-                raise ValueError(f"{name}: expected shape ({sizes.get(name, 'not a vector here')},), "
+            if shapes.get(name) != value.shape:
+                raise ValueError(f"{name}: expected shape {shapes.get(name, '(not a vector here)')}, "
                                  f"got {value.shape}")
         self._vectors.update(vectors)
-        if self._solver is None:
-            self._solver = self._setup()
+        solver = self._solver
+        if solver is None:
+            solver = self._solver = self._setup()
         else:
-            self._solver.update(**vectors)
-        status = self._solver.solve()
-        info = self._solver.result.info
+            solver.update(**vectors)
+        status = solver.solve()
+        result = solver.result
+        info = result.info
         ok = status == piqp.PIQP_SOLVED
-        z = self._solver.result.x.copy() if ok else None
-        if ok and not np.all(np.isfinite(z)):
+        z = result.x.copy() if ok else None
+        if ok and not math.isfinite(z.sum()):  # a NaN or inf anywhere makes the sum so
             ok, z = False, None
-        result = QPResult(ok, status.name, z, int(info.iter), 1e6 * (info.update_time + info.solve_time))
+        out = QPResult(ok, status.name, z, int(info.iter), 1e6 * (info.update_time + info.solve_time))
         if not ok:
             self._solver = None  # PIQP's state after a failure is not trusted: set up again
-        return result
+        return out
 
     def duals(self) -> dict[str, np.ndarray]:
         """Multipliers of the last successful solve (for KKT checks): y, z_l, z_u, z_bl, z_bu."""
