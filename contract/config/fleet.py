@@ -95,13 +95,15 @@ class VelocityPiConfig:
 class SolverConfig:
     """PIQP settings for every local problem."""
 
-    eps_abs: float = 1e-9  # tight enough for the 1e-6 KKT checks, cheap for these sizes
-    eps_rel: float = 1e-10
-    # Duality gap: (7)'s objective is O(1e4) and flat in some input directions, so PIQP's
-    # default (1e-8, 1e-9) stopped SDMPC's sparse solve with inputs up to 4e-5 N off; one more
-    # iteration brings them within 1e-6 N.
-    eps_gap_abs: float = 1e-11
-    eps_gap_rel: float = 1e-12
+    # Solved as far as a robot can act on the answer: 1e-4 m/s of velocity, i.e. 20 µm of
+    # position per T_s, 150x below the overhead camera's ~3 mm (notes/opencv-aruco.md); for
+    # SDMPC's forces that is m 1e-4 / T_s = 1e-2 N. PIQP's own defaults give, on 300 random
+    # five_plate problems at H = 20, inputs within 4.5e-3 N (SDMPC) and 5.5e-5 m/s (IDMPC) of
+    # a solve at 1e-10 (benchmarks/bench_solve.py --tolerances); 1e-6 would miss 1e-2 N.
+    eps_abs: float = 1e-8
+    eps_rel: float = 1e-9
+    eps_gap_abs: float = 1e-8  # duality gap
+    eps_gap_rel: float = 1e-9
     max_iter: int = 100  # a healthy solve takes 10-25 iterations; more means trouble
 
 
