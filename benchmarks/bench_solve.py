@@ -7,6 +7,12 @@ update + solve call to PIQP (binding included) repeated at once with the very sa
 so it does the same solver work; ``overhead = wall - piqp`` is the Python work around the
 solver (building the linear term and bounds, predicting the states, the convex combination).
 ``piqp_internal`` is PIQP's own timer (update_time + solve_time), which leaves out its binding.
+``piqp_raw`` is PIQP's ``update`` + ``solve`` called directly on the solver object with the
+same vectors (no project code at all): ``wall / piqp_raw`` is how close the project's call is
+to a bare PIQP solve of the same QP, measured side by side.
+
+:func:`bench_tolerances` measures what looser PIQP tolerances cost in accuracy (inputs against a
+solve at 1e-10) and buy in time, on the same random problems.
 """
 
 from __future__ import annotations
@@ -45,7 +51,7 @@ def _stats(samples_us: list[float]) -> dict[str, float]:
 def bench_sdmpc(fleet: FleetConfig, samples: int, rng: np.random.Generator) -> dict:
     h, n = fleet.controller.horizon, fleet.n
     ctrl = SdmpcController(0, fleet)
-    wall, piqp, internal = [], [], []
+    wall, piqp, internal, raw = [], [], [], []
     for s in range(samples + 20):
         positions = rng.uniform(0.0, 4.0, (n, 2))
         x0 = np.concatenate([positions[0], rng.uniform(-0.3, 0.3, 2)])
@@ -58,14 +64,15 @@ def bench_sdmpc(fleet: FleetConfig, samples: int, rng: np.random.Generator) -> d
             wall.append(dt)
             piqp.append(_solver_call_us(ctrl.qp))
             internal.append(res.solve_time_us)
-    return _summarise(wall, piqp, internal)
+            raw.append(_piqp_raw_us(ctrl.qp))
+    return _summarise(wall, piqp, internal, raw)
 
 
 def bench_idmpc(fleet: FleetConfig, samples: int, rng: np.random.Generator) -> dict:
     n = fleet.n
     model = FormationModel(fleet)
     ctrls = [IdmpcController(i, fleet, model) for i in range(n)]
-    wall, piqp, internal = [], [], []
+    wall, piqp, internal, raw = [], [], [], []
     h = fleet.controller.horizon
     for s in range(samples + 20):
         positions = rng.uniform(0.0, 4.0, (n, 2))
@@ -79,7 +86,8 @@ def bench_idmpc(fleet: FleetConfig, samples: int, rng: np.random.Generator) -> d
             wall.append(dt)
             piqp.append(_solver_call_us(ctrls[0].qp))
             internal.append(r.solve_time_us)
-    return _summarise(wall, piqp, internal)
+            raw.append(_piqp_raw_us(ctrls[0].qp))
+    return _summarise(wall, piqp, internal, raw)
 
 
 def _solver_call_us(qp: DenseQP) -> float:
@@ -89,15 +97,27 @@ def _solver_call_us(qp: DenseQP) -> float:
     return (time.perf_counter() - t0) * 1e6
 
 
-def _summarise(wall: list[float], piqp: list[float], internal: list[float]) -> dict:
+def _piqp_raw_us(qp: DenseQP) -> float:
+    """Wall time of PIQP's own update + solve on the solver object, the last solve's vectors."""
+    vectors = {k: v for k, v in qp.vectors.items() if k in ("c", "b", "h_l", "h_u")}
+    solver = qp._solver
+    t0 = time.perf_counter()
+    solver.update(**vectors)
+    solver.solve()
+    return (time.perf_counter() - t0) * 1e6
+
+
+def _summarise(wall: list[float], piqp: list[float], internal: list[float], raw: list[float]) -> dict:
     w, p = np.asarray(wall), np.asarray(piqp)
     over = w - p
     return {
         "wall_us": _stats(wall),
         "piqp_us": _stats(piqp),
         "piqp_internal_us": _stats(internal),
+        "piqp_raw_us": _stats(raw),
         "overhead_us": _stats(list(over)),
         "overhead_share": float(np.median(over) / np.median(p)),
+        "wall_over_piqp_raw": float(np.median(w) / np.median(raw)),
     }
 
 
@@ -131,13 +151,68 @@ def machine() -> dict:
 def format_table(result: dict) -> str:
     lines = [
         f"N = {result['robots']}, {result['samples']} samples each; µs",
-        "| scheme | H | wall median | wall p99 | PIQP median | outside PIQP median | share |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
+        "| scheme | H | wall median | wall p99 | PIQP median | outside PIQP median | share "
+        "| bare PIQP median | wall / bare |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in result["results"]:
         lines.append(
             f"| {r['scheme']} | {r['horizon']} | {r['wall_us']['median']:.0f} | {r['wall_us']['p99']:.0f} | "
             f"{r['piqp_us']['median']:.0f} | {r['overhead_us']['median']:.0f} | "
-            f"{100 * r['overhead_share']:.0f} % |"
+            f"{100 * r['overhead_share']:.0f} % | {r['piqp_raw_us']['median']:.0f} | "
+            f"{r['wall_over_piqp_raw']:.2f} |"
         )
     return "\n".join(lines)
+
+
+def bench_tolerances(samples: int = 300, seed: int = 0) -> list[dict]:
+    """Per tolerance level: the largest input error against a solve at 1e-10 (SDMPC [N], one
+    IDMPC round from rest [m/s]) and the median wall time of the call, five_plate r1, H = 20."""
+    from contract.config.fleet import SolverConfig
+
+    fleet = fleet_for(5, 20)
+    h, n = 20, 5
+    rng = np.random.default_rng(seed)
+    problems = []
+    for _ in range(samples):
+        positions = rng.uniform(0.0, 4.0, (n, 2))
+        x0 = np.concatenate([positions[0], rng.uniform(-0.3, 0.3, 2)])
+        problems.append((x0, rng.uniform(-2.0, 2.0, 2), np.repeat(positions[:, None, :], h + 1, axis=1),
+                         Reference.constant(rng.uniform(1.0, 3.0, 2), fleet.offsets_m, h), positions))
+
+    def with_solver(tol: float) -> FleetConfig:
+        solver = SolverConfig(eps_abs=tol, eps_rel=tol / 10, eps_gap_abs=tol, eps_gap_rel=tol / 10,
+                              max_iter=200)
+        return dataclasses.replace(fleet, controller=dataclasses.replace(fleet.controller, solver=solver))
+
+    def run(tol: float) -> tuple[list, list, list, list]:
+        f = with_solver(tol)
+        sd = SdmpcController(0, f)
+        idm = IdmpcController(0, f, FormationModel(f))
+        u_sd, t_sd, v_id, t_id = [], [], [], []
+        for k, (x0, up, assumed, ref, positions) in enumerate(problems):
+            t0 = time.perf_counter()
+            u_sd.append(sd.step(x0, up, assumed, ref).inputs)
+            t_sd.append(time.perf_counter() - t0)
+            idm.reset(np.zeros((n, 2)))
+            idm.begin_step(k, positions, ref)
+            t0 = time.perf_counter()
+            idm.solve_round()
+            t_id.append(time.perf_counter() - t0)
+            v_id.append(idm.planned_velocities())
+        return u_sd, t_sd, v_id, t_id
+
+    best_u, _, best_v, _ = run(1e-10)
+    out = []
+    for tol in (1e-9, 1e-8, 1e-7, 1e-6, 1e-5):
+        u, t_u, v, t_v = run(tol)
+        out.append({
+            "eps_abs": tol, "eps_rel": tol / 10, "eps_gap_abs": tol, "eps_gap_rel": tol / 10,
+            "sdmpc_max_input_error_n": float(max(np.abs(a - b).max()
+                                                 for a, b in zip(u, best_u, strict=True))),
+            "sdmpc_wall_median_us": float(np.median(t_u[20:]) * 1e6),
+            "idmpc_max_velocity_error_m_s": float(max(np.abs(a - b).max()
+                                                      for a, b in zip(v, best_v, strict=True))),
+            "idmpc_wall_median_us": float(np.median(t_v[20:]) * 1e6),
+        })
+    return out

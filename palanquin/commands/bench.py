@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 from contract.config.fleet import DENSE_QP_MAX, HORIZON_MAX, ROBOTS_MAX
 from palanquin.commands._common import DURATION, CommandLineError, Number
@@ -21,6 +22,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="H (repeatable; default 10, 20, 30)")
     s.add_argument("--samples", type=REPEATS, default=300)
     s.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    s.add_argument("--tolerances", action="store_true",
+                   help="instead: accuracy and time of the local solves at PIQP tolerances 1e-9 ... 1e-5")
     s.set_defaults(func=solve)
     m = what.add_parser("sim", help="the plate simulator alone: real-time factor")
     m.add_argument("--robots", type=ROBOTS, default=5)
@@ -29,6 +32,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     m.add_argument("--duration", type=DURATION, default=20.0, help="simulated time per repeat [s]")
     m.add_argument("--repeats", type=REPEATS, default=3)
     m.set_defaults(func=sim)
+    c = what.add_parser("scale", help="both schemes and the central MPC for N robots (formation_acquisition)")
+    c.add_argument("--robots", default="3,5,10,15,20", help="comma-separated N (3-20 measured)")
+    c.add_argument("--steps", type=int, default=25, help="lockstep steps per scheme and N")
+    c.add_argument("--shape", default="grid", choices=("grid", "ring", "two_rows"))
+    c.add_argument("--plot", type=Path, help="also write the pictures against N to this PNG")
+    c.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    c.set_defaults(func=scale)
     n = what.add_parser("navigation", help="mapping, planning and timing per call")
     n.add_argument("--repeats", type=REPEATS, default=20)
     n.set_defaults(func=navigation)
@@ -41,11 +51,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def solve(args: argparse.Namespace) -> int:
+    from benchmarks.bench_solve import bench_solve, bench_tolerances, format_table
+
+    if args.tolerances:
+        print(json.dumps(bench_tolerances(args.samples), indent=2))
+        return 0
     horizons = tuple(args.horizon or (10, 20, 30))
     if 2 * args.robots * max(horizons) > DENSE_QP_MAX:  # as controller.horizon in a fleet file
         raise CommandLineError("--horizon", f"2 N H must be <= {DENSE_QP_MAX} (the dense IDMPC QP), got "
                                f"2 x {args.robots} x {max(horizons)}")
-    from benchmarks.bench_solve import bench_solve, format_table
     result = bench_solve(args.robots, horizons, args.samples)
     print(json.dumps(result, indent=2) if args.json else format_table(result))
     return 0
@@ -71,4 +85,23 @@ def recording(args: argparse.Namespace) -> int:
     result = bench_recording(args.duration, args.pairs)
     print(json.dumps(result, indent=2))
     print(markdown(result))
+    return 0
+
+
+def scale(args: argparse.Namespace) -> int:
+    from benchmarks.bench_scale import bench_scale, format_table, plot
+
+    from contract.config.loader import ConfigError
+
+    try:
+        robots = tuple(int(x) for x in args.robots.split(","))
+    except ValueError:
+        raise ConfigError("command line", "--robots",
+                          f"must be comma-separated integers, got {args.robots!r}") from None
+    if any(n < 2 or n > 64 for n in robots):
+        raise ConfigError("command line", "--robots", f"each N must be in [2, 64], got {args.robots}")
+    result = bench_scale(robots, args.steps, args.shape)
+    if args.plot:
+        plot(result, args.plot)
+    print(json.dumps(result, indent=2) if args.json else format_table(result))
     return 0
