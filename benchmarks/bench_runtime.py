@@ -59,7 +59,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from contract import keys  # noqa: E402
 from contract.config.network import NetworkConfig  # noqa: E402
-from contract.config.scenario import load_scenario  # noqa: E402
+from contract.config.scenario import ScenarioConfig, load_scenario  # noqa: E402
 from contract.messages import Command, PoseFrame, Telemetry  # noqa: E402
 from contract.wire import Decoder  # noqa: E402
 from contract.zenoh_bus import ZenohBus  # noqa: E402
@@ -128,9 +128,11 @@ def _stats_ms(values_s: list[float]) -> dict:
             "n": int(a.size)}
 
 
-def run_once(scheme: str, iterations: int | None, duration_s: float, workdir: Path) -> dict:
-    """One real-time run of the sim and five agents; the figures of its running steps."""
-    scenario_path = write_scenario(workdir, duration_s)
+def run_once(scheme: str, iterations: int | None, duration_s: float, workdir: Path,
+             scenario_name: str | None = None) -> dict:
+    """One real-time run of the sim and the agents of ``scenario_name`` (a built-in name or a
+    path; None: the benchmark's own five_transport); the figures of its running steps."""
+    scenario_path = write_scenario(workdir, duration_s) if scenario_name is None else scenario_name
     fleet = load_scenario(str(scenario_path)).fleet.with_scheme(scheme, iterations, TS_S)
     n = fleet.n
     common = ["--scenario", str(scenario_path), "--realtime", "--ts", str(TS_S), "--scheme", scheme]
@@ -153,9 +155,10 @@ def run_once(scheme: str, iterations: int | None, duration_s: float, workdir: Pa
     pose_age: dict[int, float] = {}  # frame k received at the listener minus its capture stamp
     cmd_rx: dict[int, dict[int, float]] = {}
     load_before = os.getloadavg()
+    sim_extra = [] if scenario_name is None else ["--duration", str(duration_s)]
     try:
-        sim = start("sim", "sim", *common, "--listen", endpoint, "--out", str(workdir / f"run-{scheme}"),
-                    "--start-timeout", "60")
+        sim = start("sim", "sim", *common, *sim_extra, "--listen", endpoint, "--out",
+                    str(workdir / f"run-{scheme}"), "--start-timeout", "60")
         deadline = time.monotonic() + 30
         while not _port_open(port):
             if time.monotonic() > deadline or sim.poll() is not None:
@@ -263,23 +266,29 @@ def run_once(scheme: str, iterations: int | None, duration_s: float, workdir: Pa
     }
 
 
-def compute_floor(scheme: str, iterations: int | None, duration_s: float, workdir: Path) -> dict:
+def compute_floor(scheme: str, iterations: int | None, duration_s: float, workdir: Path,
+                  scenario: ScenarioConfig | None = None) -> dict:
     """Each agent's own step work without transport: the same nodes in one process, lockstep on
     the in-memory hub (:mod:`palanquin.runner`'s loop), every resumption of every agent's step
-    generator timed, and when in it each plan, iterate and command is published.
+    generator timed, and when in it each plan, iterate, reference and command is published.
 
     ``agent_step_ms``: a whole robot-step (every resumption). ``critical_path_compute_ms``: the
     compute on the critical path with one core per agent, i.e. only what cannot overlap:
-    SDMPC, for each robot in the order, from the resumption that had its predecessors' plans to
-    its plan being published (the last robot: to its command); IDMPC, per round, the slowest
-    robot from its resumption to its iterate (the last round: to its command).
+    the mapping robot's navigation when the others wait for its reference of this step
+    (``navigation_on_path_ms``; none when it was made ahead, in the step before); then SDMPC,
+    for each robot in the order, from the resumption that had its predecessors' plans to its
+    plan being published (the last robot: to its command); IDMPC, per round, the slowest robot
+    from its resumption to its iterate (the last round: to its command). Also per step: the
+    messages and bytes the agents publish, and every local QP's PIQP time and wall time.
     """
+    from agent import qp as qp_module
     from agent.node import AgentNode
     from contract.bus import MemoryHub
     from palanquin.runner import drive_lockstep
     from sim.peer import SimNode
 
-    scenario = load_scenario(str(write_scenario(workdir, duration_s)))
+    if scenario is None:
+        scenario = load_scenario(str(write_scenario(workdir, duration_s)))
     fleet = scenario.fleet.with_scheme(scheme, iterations, TS_S)
     scenario = dataclasses.replace(scenario, fleet=fleet)
     hub = MemoryHub(ts_s=TS_S, seed=0)
@@ -288,6 +297,8 @@ def compute_floor(scheme: str, iterations: int | None, duration_s: float, workdi
     agents = [AgentNode(fleet, rid, hub.connect(decoder), lockstep=True) for rid in fleet.ids]
     steps = int(round(duration_s / TS_S))
     per_step = np.zeros((steps, fleet.n))
+    traffic = np.zeros((steps, 2))  # messages, bytes published by the agents
+    qp_calls: list[tuple[int, float, float]] = []  # (step, PIQP's own time, the qp.solve call) [s]
     # marks[k][i]: (what, t) in order: ("resume", t) at every resumption, (key kind, t) at publishes
     marks: list[list[list[tuple[str, float]]]] = [[[] for _ in agents] for _ in range(steps)]
     now = {"k": 0}
@@ -296,6 +307,18 @@ def compute_floor(scheme: str, iterations: int | None, duration_s: float, workdi
             _pub(key, msg)
             marks[now["k"]][_i].append((key.rsplit("/", 1)[-1], time.perf_counter()))
         a.bus.publish = publish
+
+        def send(key, data, mtype, _send=a.bus._send):
+            traffic[now["k"]] += (1, len(data))
+            _send(key, data, mtype)
+        a.bus._send = send
+    solve = qp_module.DenseQP.solve
+
+    def timed_solve(self, **vectors):
+        t0 = time.perf_counter()
+        res = solve(self, **vectors)
+        qp_calls.append((now["k"], res.solve_time_us * 1e-6, time.perf_counter() - t0))
+        return res
 
     def timed(gen, k: int, i: int):
         while True:
@@ -309,43 +332,72 @@ def compute_floor(scheme: str, iterations: int | None, duration_s: float, workdi
             per_step[k, i] += time.perf_counter() - t0
             yield wait
 
-    def since_resume(events: list[tuple[str, float]], kind: str, nth: int = 0) -> float:
-        """Time from the latest resumption to the nth publish of ``kind``."""
+    def since_resume(events: list[tuple[str, float]], kind: str, nth: int = 0,
+                     after: float = -np.inf) -> float:
+        """Time from the latest resumption (or ``after``, if later) to the nth publish of ``kind``."""
         seen, t_resume = 0, events[0][1]
         for what, t in events:
             if what == "resume":
                 t_resume = t
             elif what == kind:
                 if seen == nth:
-                    return t - t_resume
+                    return t - max(t_resume, after)
                 seen += 1
         raise RuntimeError(f"no {kind} #{nth} published")
 
-    for k in range(steps):
-        now["k"] = k
-        hub.set_step(k)
-        world.publish_frame()
-        frames = [a.latest_pose() for a in agents]
-        drive_lockstep([timed(a.step(f), k, i) for i, (a, f) in enumerate(zip(agents, frames, strict=True))])
-        world.advance()
+    qp_module.DenseQP.solve = timed_solve
+    try:
+        for k in range(steps):
+            now["k"] = k
+            hub.set_step(k)
+            world.publish_frame()
+            frames = [a.latest_pose() for a in agents]
+            drive_lockstep([timed(a.step(f), k, i)
+                            for i, (a, f) in enumerate(zip(agents, frames, strict=True))])
+            world.advance()
+    finally:
+        qp_module.DenseQP.solve = solve
     for a in agents:
         a.close()
     world.close()
-    path = []
+    path, nav_path = [], []
+    mapper = fleet.index(fleet.navigation.mapper) if fleet.navigation is not None else None
+    work_kinds = ("plan", "iterate", "cmd")
     for k in range(WARMUP_STEPS, steps):
         m = marks[k]
+        nav_s, after = 0.0, [-np.inf] * fleet.n
+        if mapper is not None:
+            ev = m[mapper]
+            first_work = next(j for j, (what, _) in enumerate(ev) if what in work_kinds)
+            refs = [t for what, t in ev[:first_work] if what == "reference"]
+            if refs:  # made in this step, before anyone could solve: on the critical path
+                nav_s = since_resume(ev, "reference")
+                after[mapper] = refs[0]
+        nav_path.append(nav_s)
         if scheme == "sdmpc":
             order = fleet.sdmpc_order()
-            chain = sum(since_resume(m[i], "plan") for i in order[:-1])
-            path.append(chain + since_resume(m[order[-1]], "cmd"))
+            chain = sum(since_resume(m[i], "plan", after=after[i]) for i in order[:-1])
+            path.append(nav_s + chain + since_resume(m[order[-1]], "cmd", after=after[order[-1]]))
         elif scheme == "idmpc":
             robots = range(fleet.n)
-            rounds = sum(max(since_resume(m[i], "iterate", r) for i in robots) for r in range(iterations - 1))
-            path.append(rounds + max(since_resume(m[i], "cmd") for i in robots))
+            rounds = sum(max(since_resume(m[i], "iterate", r, after=after[i] if r == 0 else -np.inf)
+                             for i in robots) for r in range(iterations - 1))
+            last = [since_resume(m[i], "cmd", after=after[i] if iterations == 1 else -np.inf) for i in robots]
+            path.append(nav_s + rounds + max(last))
         else:
-            path.append(max(since_resume(m[i], "cmd") for i in range(fleet.n)))
+            path.append(nav_s + max(since_resume(m[i], "cmd", after=after[i]) for i in range(fleet.n)))
     work = per_step[WARMUP_STEPS:]
-    return {"agent_step_ms": _stats_ms(list(work.ravel())), "critical_path_compute_ms": _stats_ms(path)}
+    calls = np.array([(piqp_s, call_s) for k, piqp_s, call_s in qp_calls if k >= WARMUP_STEPS]).reshape(-1, 2)
+    qp_by_step = np.zeros(steps)
+    for k, _, call_s in qp_calls:
+        qp_by_step[k] += call_s
+    outside = work.sum(axis=1) - qp_by_step[WARMUP_STEPS:]  # every agent's step work but its QP calls
+    return {"agent_step_ms": _stats_ms(list(work.ravel())), "critical_path_compute_ms": _stats_ms(path),
+            "navigation_on_path_ms": _stats_ms(nav_path),
+            "piqp_ms": _stats_ms(list(calls[:, 0])), "qp_call_ms": _stats_ms(list(calls[:, 1])),
+            "outside_qp_per_agent_step_ms": _stats_ms(list(outside / fleet.n)),
+            "messages_per_step": float(np.median(traffic[WARMUP_STEPS:, 0])),
+            "bytes_per_step": float(np.median(traffic[WARMUP_STEPS:, 1]))}
 
 
 def critical_hops(scheme: str, iterations: int | None, n_robots: int) -> int:
@@ -359,44 +411,97 @@ def critical_hops(scheme: str, iterations: int | None, n_robots: int) -> int:
     return 1
 
 
-def bench_runtime(schemes: tuple[str, ...] = ("sdmpc", "idmpc"), duration_s: float = 30.0) -> dict:
-    """Both schemes (IDMPC with n_max = 2), one run each; machine and date attached.
+def scenario_variant(name: str, workdir: Path, reference_ahead: bool | None) -> str:
+    """The built-in scenario ``name`` as a copy in ``workdir`` without its plate (the plate's
+    physics would delay the simulator's frames, as in five_transport), and with
+    ``reference_ahead`` given, a fleet variant with navigation.reference_ahead set so."""
+    import yaml
+
+    from contract.config.loader import resolve
+
+    path = resolve(name, "scenarios")
+    data = yaml.safe_load(path.read_text())
+    data.pop("plate", None)
+    data.pop("physics", None)
+    fleet_path = resolve(data["fleet"], "fleets", relative_to=path).resolve()
+    data["fleet"] = str(fleet_path)
+    if reference_ahead is not None:
+        variant = workdir / f"{name}-ahead-{str(reference_ahead).lower()}-fleet.yaml"
+        variant.write_text(yaml.safe_dump({"extends": str(fleet_path),
+                                           "navigation": {"reference_ahead": reference_ahead}}))
+        data["fleet"] = str(variant)
+    out = workdir / f"{name}-ahead-{str(reference_ahead).lower()}.yaml"
+    out.write_text(yaml.safe_dump(data, sort_keys=False))
+    return str(out)
+
+
+def bench_runtime(schemes: tuple[str, ...] = ("sdmpc", "idmpc"), duration_s: float = 30.0,
+                  scenarios: tuple[str, ...] = ("five_transport",),
+                  reference_ahead: tuple[bool | None, ...] = (None,), realtime: bool = True) -> dict:
+    """Both schemes (IDMPC with n_max = 2) on each scenario, one run each; machine and date
+    attached. ``five_transport`` is this benchmark's own scenario (five_plate, no plate, no
+    navigation); other names are built-in scenarios, run for ``duration_s``. With navigation,
+    ``reference_ahead`` True/False runs the fleet as a variant with the reference made ahead
+    (after the command) or in the step (everyone waits for it); None: as the fleet says.
+    Built-in scenarios run without their plate (its physics would make the simulator late).
 
     Each run also gets its *floor* on this host: the in-process critical-path compute plus
     :func:`critical_hops` idle Zenoh hops (a Plan-sized probe between two otherwise idle
     processes, measured in the same session): what the step would take if the processes did
-    not share two cores, i.e. with one core per agent as on the robots.
+    not share two cores, i.e. with one core per agent as on the robots. ``realtime`` False:
+    only the in-process figures (no processes).
     """
     from benchmarks.bench_wire import bench_zenoh_hop
 
     hop_ms = float(np.median(bench_zenoh_hop(500, 122)) * 1e3)
     out = {"machine": machine(), "date_utc": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-           "idle_hop_ms": hop_ms, "runs": []}
-    for scheme in schemes:
-        with tempfile.TemporaryDirectory(prefix=f"bench-runtime-{scheme}-") as d:
-            iterations = 2 if scheme == "idmpc" else None
-            run = run_once(scheme, iterations, duration_s, Path(d))
-            run["in_process"] = compute_floor(scheme, iterations, duration_s, Path(d))
-            compute_ms = run["in_process"]["critical_path_compute_ms"]["median"]
-            run["floor_ms"] = compute_ms + critical_hops(scheme, iterations, run["robots"]) * hop_ms
-            out["runs"].append(run)
+           "idle_hop_ms": hop_ms, "load_average_start": os.getloadavg(), "runs": []}
+    for name in scenarios:
+        navigates = name != "five_transport" and load_scenario(name).fleet.navigation is not None
+        for ahead in reference_ahead if navigates else (None,):
+            for scheme in schemes:
+                with tempfile.TemporaryDirectory(prefix=f"bench-runtime-{scheme}-") as d:
+                    iterations = 2 if scheme == "idmpc" else None
+                    label = None if name == "five_transport" else scenario_variant(name, Path(d), ahead)
+                    if realtime:
+                        run = run_once(scheme, iterations, duration_s, Path(d), label)
+                    else:
+                        fleet = load_scenario(label or str(write_scenario(Path(d), duration_s))).fleet
+                        run = {"scheme": scheme, "iterations": iterations, "robots": fleet.n}
+                    run["scenario"], run["reference_ahead"] = name, ahead
+                    scenario = None if label is None else load_scenario(label)
+                    run["in_process"] = compute_floor(scheme, iterations, duration_s, Path(d), scenario)
+                    compute_ms = run["in_process"]["critical_path_compute_ms"]["median"]
+                    run["floor_ms"] = compute_ms + critical_hops(scheme, iterations, run["robots"]) * hop_ms
+                    out["runs"].append(run)
+    out["load_average_end"] = os.getloadavg()
     return out
 
 
 def markdown(result: dict) -> str:
-    rows = ["| scheme | steps | step time median / p99 / max [ms] | listener view median / p99 / max [ms] "
+    rows = ["| scenario | scheme | steps | step time median / p99 / max [ms] "
+            "| listener view median / p99 / max [ms] "
             "| slowest solve median [ms] | sum of solves median [ms] | RSS max [MB] "
             "| CPU share [% of a core] | deadline misses | load avg | frame age median [ms] "
             "| in-process compute median / p99 [ms] | floor [ms] |",
-            "| --- | ---: | --- | --- | ---: | ---: | ---: | --- | ---: | --- | ---: | --- | ---: |"]
+            "| --- | --- | ---: | --- | --- | ---: | ---: | ---: | --- | ---: | --- | ---: | --- | ---: |"]
     for r in result["runs"]:
+        where = r.get("scenario", "five_transport") + ("" if r.get("reference_ahead") is None
+                                                       else f" (ahead: {r['reference_ahead']})")
+        name = r["scheme"].upper() + (f" n_max = {r['iterations']}" if r["iterations"] else "")
+        cp = r["in_process"]["critical_path_compute_ms"]
+        if "step_time_ms" not in r:  # in-process only
+            rows.append(f"| {where} | {name} | | | | | | | | | | | {cp['median']:.2f} / {cp['p99']:.2f} "
+                        f"| {r['floor_ms']:.1f} |")
+            continue
         st, ls = r["step_time_ms"], r["listener_step_time_ms"]
         name = r["scheme"].upper() + (f" n_max = {r['iterations']}" if r["iterations"] else "")
         rss = max(a["rss_mb_max"] for a in r["agents"])
         cpu = [a["cpu_share_pct"] for a in r["agents"]]
         misses = sum(a["deadline_misses"] for a in r["agents"])
         rows.append(
-            f"| {name} | {r['steps_measured']} | {st['median']:.1f} / {st['p99']:.1f} / {st['max']:.1f} "
+            f"| {where} | {name} | {r['steps_measured']} "
+            f"| {st['median']:.1f} / {st['p99']:.1f} / {st['max']:.1f} "
             f"| {ls['median']:.1f} / {ls['p99']:.1f} / {ls['max']:.1f} "
             f"| {r['slowest_solve_ms']['median']:.2f} | {r['sum_of_solves_ms']['median']:.2f} | {rss:.0f} "
             f"| {min(cpu):.1f}-{max(cpu):.1f} | {misses} "
@@ -412,9 +517,16 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=30.0, help="simulated (= wall) seconds per run")
     ap.add_argument("--schemes", nargs="+", default=["sdmpc", "idmpc"], choices=["sdmpc", "idmpc", "central"])
+    ap.add_argument("--scenarios", nargs="+", default=["five_transport"],
+                    help="five_transport (this benchmark's own) and/or built-in scenario names")
+    ap.add_argument("--reference-ahead", nargs="+", default=["fleet"], choices=["fleet", "true", "false"],
+                    help="navigation scenarios: the fleet's setting, or run as variants with it true/false")
+    ap.add_argument("--in-process-only", action="store_true", help="no processes: in-process figures only")
     ap.add_argument("--markdown", action="store_true", help="also print a markdown table")
     args = ap.parse_args()
-    result = bench_runtime(tuple(args.schemes), args.duration)
+    ahead = tuple({"fleet": None, "true": True, "false": False}[a] for a in args.reference_ahead)
+    result = bench_runtime(tuple(args.schemes), args.duration, tuple(args.scenarios), ahead,
+                           realtime=not args.in_process_only)
     print(json.dumps(result, indent=2))
     if args.markdown:
         print(markdown(result))
