@@ -14,6 +14,7 @@ import pytest
 
 from agent.formation import footprint_m
 from agent.planning import plan
+from contract.geometry import points_in_polygon
 from tests.scenarios.scenario_helpers import (
     com_m,
     entries,
@@ -83,8 +84,9 @@ def test_maze_enters_each_dead_end_at_most_once_and_reaches_the_goal(
     # the way out below the pocket was found: the COM passed beneath its bottom wall
     assert np.any(in_box(com, 2.0, -6.7, 9.2, -2.4))
     # The memory is what keeps it out: from the deepest point in the upper corridor, the planner
-    # on the map memorised by then goes round below; on the same map with the pocket's back wall
-    # forgotten, its path leads straight back into the pocket.
+    # on the map memorised by then goes round below, clear of the pocket; on the same map with
+    # the pocket's back wall forgotten, its path runs through where that wall is (into the
+    # pocket, or, where the scans merged the wall with what lies behind it, through both).
     k = int(np.argmax(np.where(upper, com[:, 0], -np.inf)))
     polygons = [m for kk, m in result.maps if kk <= k][-1]
     fleet = result.fleet
@@ -94,10 +96,14 @@ def test_maze_enters_each_dead_end_at_most_once_and_reaches_the_goal(
     back = [p for p in polygons if in_box(np.mean(p, axis=0)[None], 8.7, -2.2, 9.5, 1.6)[0]]
     assert len(back) >= 1
     forgetful = [p for p in polygons if not any(p is b for b in back)]
-    for polys, enters in ((polygons, False), (forgetful, True)):
+    for polys, remembers in ((polygons, True), (forgetful, False)):
         path = plan(com[k], result.scenario.reference.com_m, polys, footprint)
         along = path.point_at(np.linspace(0.0, path.length_m, 500))
-        assert np.any(in_box(along, 2.0, -2.2, 9.0, 1.6)) == enters
+        through_wall = any(points_in_polygon(along, b).any() for b in back)
+        if remembers:
+            assert not np.any(in_box(along, 2.0, -2.2, 9.0, 1.6)) and not through_wall
+        else:
+            assert through_wall
 
 
 @pytest.mark.parametrize("scheme, iterations, duration_s", [("idmpc", 1, 115.0), ("sdmpc", None, 85.0)])
