@@ -180,13 +180,18 @@ def fit_power(ns: list[int], values: list[float]) -> dict:
 
 
 def bench_scale(robots: tuple[int, ...] = (3, 5, 10, 15, 20), steps: int = 25, shape: str = "grid",
-                rss: bool = True) -> dict:
+                rss: bool = True, central_max: int = 10) -> dict:
+    """See the module docstring. The central MPC's in-process run (every agent solves the whole
+    dense problem of 2 N H variables, a Cholesky of cubic cost per iteration) only up to
+    ``central_max`` robots; its solution is computed for the convergence study at every N."""
     out = {"machine": machine(), "date_utc": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
            "load_average_start": os.getloadavg(), "steps": steps, "shape": shape, "results": []}
     for n in robots:
         sc = scenario_for(n, shape)
         row = {"robots": n, "schemes": {}}
         for scheme, iterations in SCHEMES:
+            if scheme == "central" and n > central_max:
+                continue
             t0 = time.perf_counter()
             with tempfile.TemporaryDirectory() as d:
                 fl = compute_floor(scheme, iterations, steps * TS_S, Path(d), sc)
@@ -201,7 +206,10 @@ def bench_scale(robots: tuple[int, ...] = (3, 5, 10, 15, 20), steps: int = 25, s
     fits = {}
     if len(ns) >= 2:
         for scheme, _ in SCHEMES:
-            per = [r["schemes"][scheme] for r in out["results"]]
+            per = [r["schemes"][scheme] for r in out["results"] if scheme in r["schemes"]]
+            ns = [r["robots"] for r in out["results"] if scheme in r["schemes"]]
+            if len(ns) < 2:
+                continue
             fits[scheme] = {
                 name: fit_power(ns, [get(p) for p in per]) for name, get in (
                     ("piqp_median", lambda p: p["piqp_ms"]["median"]),
@@ -237,7 +245,9 @@ def plot(result: dict, path: Path) -> None:
     for ax, (title, get) in zip(axes.ravel(), panels, strict=False):
         for scheme, _ in SCHEMES:
             label = {"sdmpc": "SDMPC", "idmpc": "IDMPC n_max = 2", "central": "central"}[scheme]
-            ax.plot(ns, [get(r["schemes"][scheme]) for r in result["results"]], "o-", label=label)
+            got = [(r["robots"], get(r["schemes"][scheme]))
+                   for r in result["results"] if scheme in r["schemes"]]
+            ax.plot([g[0] for g in got], [g[1] for g in got], "o-", label=label)
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("robots N")
         ax.grid(True, alpha=0.3)
