@@ -317,7 +317,7 @@ def parse_fleet(section: Section) -> FleetConfig:
 def _parse_formation(s: Section, diameter_m: float) -> FormationSpec:
     d = FormationSpec()
     shape = s.string("shape", d.shape, choices=("grid", "ring", "two_rows"))
-    n = s.integer("robots", d.robots, ge=2, le=64)
+    n = s.integer("robots", d.robots, ge=2, le=ROBOTS_MAX)
     spacing = s.number("spacing_m", d.spacing_m, gt=0.0)
     s.done()
     spec = FormationSpec(shape, n, spacing)

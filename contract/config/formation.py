@@ -4,7 +4,7 @@ Instead of listing ``robots:`` one by one, a fleet file may generate them::
 
     formation:
       shape: grid            # grid | ring | two_rows
-      robots: 10             # N, 2 ... 64
+      robots: 10             # N, 2 ... 32 (one agent process each in the swarm)
       spacing_m: 1.0         # distance between neighbours in a row or around the ring [m]
 
 The robots are r1 ... rN with markers 1 ... N and offsets centred on the COM, listed in a
@@ -33,8 +33,8 @@ class FormationSpec:
     def __post_init__(self) -> None:
         if self.shape not in SHAPES:
             raise ValueError(f"shape: must be one of {', '.join(SHAPES)}, got {self.shape!r}")
-        if not 2 <= self.robots <= 64:
-            raise ValueError(f"robots: must be in [2, 64], got {self.robots}")
+        if not 2 <= self.robots <= 32:
+            raise ValueError(f"robots: must be in [2, 32], got {self.robots}")
         if not self.spacing_m > 0:
             raise ValueError(f"spacing_m: must be > 0, got {self.spacing_m}")
 

@@ -90,7 +90,6 @@ def recording(args: argparse.Namespace) -> int:
 
 def scale(args: argparse.Namespace) -> int:
     from benchmarks.bench_scale import bench_scale, format_table, plot
-
     from contract.config.loader import ConfigError
 
     try:
@@ -98,8 +97,8 @@ def scale(args: argparse.Namespace) -> int:
     except ValueError:
         raise ConfigError("command line", "--robots",
                           f"must be comma-separated integers, got {args.robots!r}") from None
-    if any(n < 2 or n > 64 for n in robots):
-        raise ConfigError("command line", "--robots", f"each N must be in [2, 64], got {args.robots}")
+    if any(n < 2 or n > 32 for n in robots):
+        raise ConfigError("command line", "--robots", f"each N must be in [2, 32], got {args.robots}")
     result = bench_scale(robots, args.steps, args.shape)
     if args.plot:
         plot(result, args.plot)
