@@ -24,7 +24,12 @@ frame itself before anyone solves.
 
 Safety: the robot is held at zero velocity while the newest pose is older than
 ``network.pose_max_age_s`` (real time only), while a neighbour's liveliness token is absent,
-and while no mission path has arrived.
+while no mission has arrived, and while the operator has paused or stopped the formation.
+
+The operator's mission and run state (``palanquin/<fleet>/operator/mission|mode``) are latched:
+the node holds them (:meth:`contract.bus.Bus.latch`) and answers queries for them, and asks for
+them when it starts and at every step while it has no mission, so an agent that (re)starts
+mid-mission learns both within one step, from the router or any other service that holds them.
 """
 
 from __future__ import annotations
@@ -51,9 +56,12 @@ from contract.messages import (
     Iterate,
     Map,
     Message,
+    Mission,
+    Mode,
     Path,
     Plan,
     PoseFrame,
+    RunState,
     Scan,
     Telemetry,
 )
@@ -118,7 +126,11 @@ class AgentNode:
         self.order = fleet.sdmpc_order()
         name = fleet.name
         self.poses = bus.subscribe(keys.pose(name), latest_only=True)
-        self.paths = bus.subscribe(keys.path(name), depth=8)
+        # The operator's latched state: held here too (any holder answers a restarted service),
+        # and asked for at once.
+        self.operator_latch = bus.latch(keys.operator_all(name))
+        self.operator = bus.subscribe(keys.operator_all(name), depth=16, latched=True)
+        self.mode: Mode | None = None
         # One subscription per neighbour, only for what the scheme exchanges: a step sleeps on
         # the neighbour it expects last, not on every sample of every robot.
         others = [(j, rid) for j, rid in enumerate(fleet.ids) if j != self.index]
@@ -150,7 +162,7 @@ class AgentNode:
         # (due, frame k, its scans): Reference(k+1) still to make
         self._nav_held: tuple[float | None, PoseFrame, dict[tuple[int, bool], Scan]] | None = None
         self._nav_scans: dict[tuple[int, bool], Scan] = {}
-        self.path: Path | None = None
+        self.path: Mission | None = None  # the mission (highest revision seen)
         self._iterate_buffer: dict[tuple[int, int, int], Iterate] = {}
         self._stopped = True  # until the formation is complete and a mission has arrived
         self.window = fleet.network.step_window
@@ -237,17 +249,42 @@ class AgentNode:
         self.counters.saturated_commands += 1
         return Command(cmd.robot, cmd.k, cmd.mode, force, velocity)
 
-    def _take_path(self) -> bool:
-        """The mission (a Path from robot -1); paths planned by the navigator are not missions."""
-        for got in self.paths.take():
+    def take_operator(self) -> bool:
+        """Take the operator's mission and run state (the highest revision of each wins, so a
+        late answer from a stale holder never undoes a newer command). True if the run state
+        changed to paused or stopped now (the service then commands zero at once)."""
+        halted = False
+        for got in self.operator.take():
             msg = got.msg
-            if not isinstance(msg, Path):
+            if isinstance(msg, Mission):
+                if self.path is None or msg.revision > self.path.revision:
+                    if self.path is not None:  # a new mission: the navigator plans afresh
+                        self.navigator = None
+                    self.path = msg
+            elif isinstance(msg, Mode):
+                if self.mode is None or msg.revision > self.mode.revision:
+                    was = self.run_state
+                    self.mode = msg
+                    halted |= was is RunState.RUN and msg.state is not RunState.RUN
+            else:
                 self.bus.reject(Reason.BAD_HEADER)
-            elif msg.robot == -1:
-                self.path = msg
-            elif not self.is_navigator_index(msg.robot):  # paths are planned by the navigator only
-                self.bus.reject(Reason.NOT_SOURCE)
+        return halted
+
+    @property
+    def run_state(self) -> RunState:
+        """The operator's run state (RUN until the operator has said otherwise)."""
+        return RunState.RUN if self.mode is None else self.mode.state
+
+    def _take_path(self) -> bool:
+        """The mission is in (the operator's or the scenario's)."""
+        self.take_operator()
         return self.path is not None
+
+    def hold_command(self, k: int) -> Command:
+        """Publish a zero-velocity command for step k at once (operator's pause or stop)."""
+        cmd = Command(self.index, max(k, 0), CommandMode.VELOCITY, np.zeros(2), np.zeros(2))
+        self.bus.publish(self.key_cmd, cmd)
+        return cmd
 
     def _take_plans(self) -> None:
         for j, sub in self.plans.items():
@@ -396,7 +433,8 @@ class AgentNode:
         c.steps += 1
         self._k_now = frame.k
         if not self._take_path():
-            yield Wait(self._take_path, self._deadline(t_start, 0.5), (self.paths,))
+            self.operator.refresh()  # no mission yet: ask the holders (answers come on this queue)
+            yield Wait(self._take_path, self._deadline(t_start, 0.5), (self.operator,))
         if self.lockstep and not self.formation_complete():
             # Lockstep: the simulator's start barrier can see every token before the agents
             # see each other; wait for the formation rather than stopping the robot.
@@ -496,6 +534,12 @@ class AgentNode:
             cmd = self._safe(cmds[self.index])
         if last is not None and last.fallback:
             c.fallbacks += 1
+        self.take_operator()
+        if self.run_state is not RunState.RUN:  # paused or stopped while solving: zero, not the MPC's
+            cmd = Command(self.index, frame.k, CommandMode.VELOCITY, np.zeros(2), np.zeros(2))
+            self._stopped = True
+            if self.scheme == "idmpc":
+                self.bus.publish(self.key_cmd, cmd)
         if self.scheme != "idmpc":
             self.bus.publish(self.key_cmd, cmd)
             commanded_s = self.bus.wall_s()
@@ -536,6 +580,11 @@ class AgentNode:
         return t_start + fraction * self.fleet.network.slot_fraction * self.ts_s
 
     def _stop_reason(self, frame: PoseFrame, wall_now_s: float) -> str:
+        self.take_operator()
+        if self.run_state is RunState.STOPPED:
+            return "stopped by the operator"
+        if self.run_state is RunState.PAUSED:
+            return "paused by the operator"
         if self.path is None:
             return "no mission path"
         if not self.formation_complete():
@@ -605,7 +654,8 @@ class AgentNode:
     def close(self) -> None:
         self.flush_telemetry()
         self.token.undeclare()
-        for s in (self.poses, self.paths, self.references, *self.plans.values(), *self.iterates.values(),
+        self.operator_latch.close()
+        for s in (self.poses, self.operator, self.references, *self.plans.values(), *self.iterates.values(),
                   *self.scans.values()):
             s.close()
         self.alive.close()

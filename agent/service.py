@@ -5,7 +5,8 @@ node's step generator with real waits (until each wait's deadline in real time, 
 lockstep timeout in lockstep), ping the systemd watchdog from the loop itself, send the
 step's telemetry and (the mapping robot) compute the next step's reference when its time
 budget is over, and hold the robot at zero velocity when no
-pose has arrived for ``network.pose_max_age_s``.
+pose has arrived for ``network.pose_max_age_s``, and at once when the operator pauses or stops
+the formation (``palanquin/<fleet>/operator/mode``).
 
 A stall of the process itself (SIGSTOP and SIGCONT, a long GC pause, a swapped-out process)
 is noticed as a gap in the loop. The others have meanwhile seen our link lease expire; Zenoh
@@ -92,7 +93,11 @@ def main(
             notifier.watchdog()
             responder.poll()
             due = (bus.now_s() + 0.25, node.telemetry_due_s, node.navigation_due_s)
-            bus.wait([node.poses, sim, responder.subscription], min(t for t in due if t is not None))
+            bus.wait([node.poses, sim, responder.subscription, node.operator],
+                     min(t for t in due if t is not None))
+            if node.take_operator():  # the operator paused or stopped the formation: zero at once
+                node.hold_command(last_k)
+                log.warning("robot %s: %s by the operator", robot_id, node.run_state.name.lower())
             node.flush_telemetry(bus.now_s())
             node.navigate_ahead_if_due(bus.now_s())  # the mapping robot's Reference(k+1)
             responder.poll()

@@ -127,11 +127,44 @@ class Subscription:
         got = self.take()
         return got[-1] if got else None
 
+    def refresh(self) -> None:
+        """Ask every :class:`Latch` on the network for what it holds under this key expression;
+        the answers arrive in this queue like any sample (on Zenoh: shortly, on Zenoh's thread)."""
+        self.bus._query(self)
+
     def close(self) -> None:
         with self.bus._cond:
             self._closed = True
             self._queue.clear()
         self.bus._detach(self)
+
+
+class Latch:
+    """The newest sample of every key under ``key_expr``, held to answer queries (a latched
+    publication): a service that (re)starts asks with ``subscribe(..., latched=True)`` and gets
+    the current state at once instead of waiting for the next publication.
+
+    It holds raw bytes as they arrived (its own bus's publications included) and decodes
+    nothing: the asker's decoder checks them like any sample.
+    """
+
+    def __init__(self, bus: Bus, key_expr: str) -> None:
+        self.bus = bus
+        self.key_expr = key_expr
+        self._held: dict[str, bytes] = {}
+
+    def keep(self, key: str, data: bytes) -> None:
+        """Called by the transport (possibly on its own thread)."""
+        with self.bus._cond:
+            self._held[key] = data
+
+    def held(self, key_expr: str) -> list[tuple[str, bytes]]:
+        """What is held under keys that intersect ``key_expr``."""
+        with self.bus._cond:
+            return [(k, d) for k, d in self._held.items() if intersects(key_expr, k)]
+
+    def close(self) -> None:
+        self.bus._detach_latch(self)
 
 
 class AliveWatch:
@@ -230,12 +263,24 @@ class Bus:
         self._send(key, bytes(data), None)
 
     def subscribe(
-        self, key_expr: str, *, latest_only: bool = False, depth: int | None = None
+        self, key_expr: str, *, latest_only: bool = False, depth: int | None = None, latched: bool = False
     ) -> Subscription:
-        """A subscription; ``latest_only`` for state streams, else a queue of ``depth``."""
+        """A subscription; ``latest_only`` for state streams, else a queue of ``depth``.
+
+        ``latched``: also ask the network's :class:`Latch` es for the current values at once
+        (:meth:`Subscription.refresh`), for state that is published once (the operator's).
+        """
         sub = Subscription(self, key_expr, latest_only, depth or self.queue_depth)
         self._attach(sub)
+        if latched:
+            sub.refresh()
         return sub
+
+    def latch(self, key_expr: str) -> Latch:
+        """Hold the newest sample of every key under ``key_expr`` and answer queries with it."""
+        latch = Latch(self, key_expr)
+        self._attach_latch(latch)
+        return latch
 
     def wait(self, waitables: Sequence[Subscription | AliveWatch], deadline_s: float) -> bool:
         """Block until one of ``waitables`` is pending or the clock reaches ``deadline_s``.
@@ -273,6 +318,15 @@ class Bus:
         raise NotImplementedError
 
     def _undeclare_token(self, token: Token) -> None:
+        raise NotImplementedError
+
+    def _attach_latch(self, latch: Latch) -> None:
+        raise NotImplementedError
+
+    def _detach_latch(self, latch: Latch) -> None:
+        raise NotImplementedError
+
+    def _query(self, sub: Subscription) -> None:
         raise NotImplementedError
 
     def _count_rejected(self, reason: Reason) -> None:
@@ -388,6 +442,17 @@ class MemoryHub:
             for sub in list(bus._subs):
                 if intersects(sub.key_expr, key):
                     sub._push(key, data, t_s)
+            for latch in bus._latches:
+                if intersects(latch.key_expr, key):
+                    latch.keep(key, data)
+
+    def _query(self, sub: Subscription) -> None:
+        """Every participant's latches answer at once (a query on one Zenoh network)."""
+        t_s = self.now_s()
+        for bus in list(self._buses):
+            for latch in bus._latches:
+                for key, data in latch.held(sub.key_expr):
+                    sub._push(key, data, t_s)
 
     def _token_event(self, key: str, present: bool) -> None:
         for bus in self._buses:
@@ -409,6 +474,7 @@ class MemoryBus(Bus):
         self.hub = hub
         self._subs: list[Subscription] = []
         self._watches: list[AliveWatch] = []
+        self._latches: list[Latch] = []
         self._closed = False
 
     def now_s(self) -> float:
@@ -431,6 +497,17 @@ class MemoryBus(Bus):
         for group in (self._subs, self._watches):
             if item in group:
                 group.remove(item)  # type: ignore[arg-type]
+
+    def _attach_latch(self, latch: Latch) -> None:
+        self._latches.append(latch)
+
+    def _detach_latch(self, latch: Latch) -> None:
+        if latch in self._latches:
+            self._latches.remove(latch)
+
+    def _query(self, sub: Subscription) -> None:
+        if not self._closed:
+            self.hub._query(sub)
 
     def declare_token(self, key: str) -> Token:
         token = Token(self, key)
@@ -463,5 +540,6 @@ class MemoryBus(Bus):
             t.undeclare()
         self._subs.clear()
         self._watches.clear()
+        self._latches.clear()
         if self in self.hub._buses:
             self.hub._buses.remove(self)

@@ -20,6 +20,8 @@ Every key lives under ``palanquin/<fleet>/``::
     palanquin/<fleet>/camera/<cam>/image            CameraImage
     palanquin/<fleet>/probe/<id>/ping|pong          Probe      (latency measurement)
     palanquin/<fleet>/alive/<role>/<id>             liveliness tokens (no payload)
+    palanquin/<fleet>/operator/mission              Mission    (latched; the operator or a scenario)
+    palanquin/<fleet>/operator/mode                 Mode       (latched; run, paused, stopped)
 
 ``<id>`` is a robot id of the fleet file (``r1``), ``<role>`` one of :data:`ROLES`. Chunks
 are 1-32 characters of ``A-Z a-z 0-9 _ -``, so no key ever contains a wildcard by accident.
@@ -33,7 +35,7 @@ from dataclasses import dataclass
 
 ROOT = "palanquin"
 ROBOT_TOPICS = ("plan", "iterate", "cmd", "scan", "odom", "bumper", "telemetry", "laser", "release")
-ROLES = ("agent", "sim", "driver", "localization", "mapper", "router", "swarm", "tool")
+ROLES = ("agent", "sim", "driver", "localization", "mapper", "router", "swarm", "tool", "operator")
 _CHUNK = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
 
 
@@ -152,9 +154,28 @@ def alive_all(fleet: str) -> str:
     return f"{fleet_root(fleet)}/alive/**"
 
 
+# -- the operator's commands (issue 19): latched state under palanquin/<fleet>/operator/ ------
+OPERATOR_TOPICS = ("mission", "mode")
+
+
+def mission(fleet: str) -> str:
+    """The formation's mission (Mission, latched): ``palanquin/<fleet>/operator/mission``."""
+    return f"{fleet_root(fleet)}/operator/mission"
+
+
+def mode(fleet: str) -> str:
+    """The operator's run state (Mode, latched): ``palanquin/<fleet>/operator/mode``."""
+    return f"{fleet_root(fleet)}/operator/mode"
+
+
+def operator_all(fleet: str | None = None) -> str:
+    """Every operator key of a fleet (``palanquin/<fleet>/operator/*``), or of every fleet."""
+    return f"{ROOT}/*/operator/*" if fleet is None else f"{fleet_root(fleet)}/operator/*"
+
+
 # REAL_TIME, express
 HOT_KINDS = frozenset(
-    {"pose", "plan", "iterate", "cmd", "reference", "scan", "laser", "probe_ping", "probe_pong"}
+    {"pose", "plan", "iterate", "cmd", "reference", "scan", "laser", "probe_ping", "probe_pong", "mode"}
 )
 
 
@@ -185,6 +206,8 @@ def parse(key: str) -> KeyInfo | None:
         return KeyInfo(fleet, f"probe_{rest[2]}", rest[1])
     if len(rest) == 3 and rest[0] == "alive" and rest[1] in ROLES:
         return KeyInfo(fleet, "alive", rest[2], rest[1])
+    if len(rest) == 2 and rest[0] == "operator" and rest[1] in OPERATOR_TOPICS:
+        return KeyInfo(fleet, rest[1])
     if len(rest) == 4 and rest[0] == "service" and rest[1] in ROLES and rest[3] == "telemetry":
         return KeyInfo(fleet, "service_telemetry", rest[2], rest[1])
     return None

@@ -231,7 +231,47 @@ class CameraImage:
     data: bytes
 
 
+# --- the operator's commands (issue 19) ------------------------------------------------------
+# Both are latched state, not events: every service that acts on them keeps the newest (highest
+# revision) and answers queries for it (contract.bus.Bus.latch), so a service that starts or
+# restarts mid-mission learns them at once. ``revision`` is the operator's clock at issue [ns
+# since the UNIX epoch] (the wire header's k): the higher revision wins, whoever relays it.
+
+
+class RunState(IntEnum):
+    RUN = 0  # drive the mission
+    PAUSED = 1  # every agent holds its robot at zero velocity; ``resume`` continues
+    STOPPED = 2  # latched stop: agents command zero AND drivers send zero until ``release``
+
+
+@dataclass(frozen=True)
+class Mission:
+    """The formation's mission from the operator (or a scenario): the COM's waypoints_m (M, 2)
+    [m], world frame; the formation tracks them in order and holds at the last one."""
+
+    revision: int
+    waypoints_m: np.ndarray
+
+    @property
+    def k(self) -> int:
+        """The wire header's k: the revision."""
+        return self.revision
+
+
+@dataclass(frozen=True)
+class Mode:
+    """The operator's run state of the whole formation (run, paused, latched stop)."""
+
+    revision: int
+    state: RunState
+
+    @property
+    def k(self) -> int:
+        """The wire header's k: the revision."""
+        return self.revision
+
+
 Message = (
     PoseFrame | Plan | Iterate | Command | Scan | Odometry | Bumper | Telemetry | Path | Map
-    | PlateTruth | Probe | CameraImage | Reference
+    | PlateTruth | Probe | CameraImage | Reference | Mission | Mode
 )

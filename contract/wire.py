@@ -48,6 +48,8 @@ from contract.messages import (
     Iterate,
     Map,
     Message,
+    Mission,
+    Mode,
     Odometry,
     Path,
     Plan,
@@ -55,6 +57,7 @@ from contract.messages import (
     PoseFrame,
     Probe,
     Reference,
+    RunState,
     Scan,
     Telemetry,
 )
@@ -118,6 +121,9 @@ class MsgType(IntEnum):
     PROBE = 12
     CAMERA_IMAGE = 13
     REFERENCE = 14
+    # the operator's commands (issue 19): latched state, k = revision, robot = -1
+    MISSION = 15
+    MODE = 16
 
 
 _TYPE_OF: dict[type, MsgType] = {
@@ -135,11 +141,13 @@ _TYPE_OF: dict[type, MsgType] = {
     Probe: MsgType.PROBE,
     CameraImage: MsgType.CAMERA_IMAGE,
     Reference: MsgType.REFERENCE,
+    Mission: MsgType.MISSION,
+    Mode: MsgType.MODE,
 }
 # Hot: the control loop waits for these. Scans are hot too, so that on one link they keep their
 # order with the pose frame that follows them (Zenoh keeps order within a priority).
 HOT_TYPES = frozenset({MsgType.POSE_FRAME, MsgType.PLAN, MsgType.ITERATE, MsgType.COMMAND, MsgType.PROBE,
-                       MsgType.REFERENCE, MsgType.SCAN})
+                       MsgType.REFERENCE, MsgType.SCAN, MsgType.MODE})
 
 
 class Reason(IntEnum):
@@ -355,6 +363,15 @@ def _payload(msg: Message) -> tuple[MsgType, int, int, int, bytes]:
         return MsgType.CAMERA_IMAGE, msg.camera, 0, msg.k, counts + _floats(
             _num(msg.capture_time_s, "capture_time_s")
         ) + raw
+    # -- the operator's commands (issue 19): k carries the revision, robot is always -1 ----------
+    if isinstance(msg, Mission):
+        m = _rows(msg.waypoints_m, "waypoints_m", 2)
+        if not 1 <= m <= MAX_PATH_POINTS:
+            raise ValueError(f"waypoints_m: need 1..{MAX_PATH_POINTS} points, got {m}")
+        data = _floats(_arr(msg.waypoints_m, (m, 2), "waypoints_m"))
+        return MsgType.MISSION, -1, 0, int(msg.revision), _counts(m) + data
+    if isinstance(msg, Mode):
+        return MsgType.MODE, -1, 0, int(msg.revision), _counts(int(RunState(msg.state)))
     raise TypeError(f"not a palanquin message: {type(msg).__name__}")
 
 
@@ -496,6 +513,8 @@ class Decoder:
             MsgType.PLATE_TRUTH: self._plate_truth,
             MsgType.PROBE: self._probe,
             MsgType.CAMERA_IMAGE: self._camera_image,
+            MsgType.MISSION: self._mission,
+            MsgType.MODE: self._mode,
         }
 
     @classmethod
@@ -711,6 +730,25 @@ class Decoder:
         p.expect_floats(1, nbytes)
         t = p.scalar()
         return CameraImage(hdr.robot, hdr.k, t, w, h, ImageEncoding(enc), buf[p.at :])
+
+    # -- the operator's commands (issue 19) ------------------------------------------------------
+    def _mission(self, hdr: _Header, buf: bytes) -> Mission:
+        self._no_robot(hdr)
+        p = _Payload(buf, 1)
+        (m,) = p.counts
+        if not 1 <= m <= MAX_PATH_POINTS:
+            raise _Reject(Reason.BAD_SIZE, f"mission of {m} waypoints, allowed 1..{MAX_PATH_POINTS}")
+        p.expect_floats(2 * m)
+        return Mission(hdr.k, p.take(m, 2))
+
+    def _mode(self, hdr: _Header, buf: bytes) -> Mode:
+        self._no_robot(hdr)
+        p = _Payload(buf, 1)
+        (state,) = p.counts
+        if state not in RunState._value2member_map_:
+            raise _Reject(Reason.OUT_OF_RANGE, f"run state {state}")
+        p.expect_floats(0)
+        return Mode(hdr.k, RunState(state))
 
 
 def _check_image(w: int, h: int, enc: int, nbytes: int, exc: type[ValueError] | None) -> None:

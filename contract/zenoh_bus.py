@@ -35,7 +35,7 @@ from collections.abc import Sequence
 import zenoh
 
 from contract import keys
-from contract.bus import AliveWatch, Bus, Subscription, Token
+from contract.bus import AliveWatch, Bus, Latch, Subscription, Token
 from contract.config.network import RELIABILITIES, NetworkConfig
 from contract.wire import HOT_TYPES, Decoder, MsgType
 
@@ -86,6 +86,17 @@ def zenoh_config(
     if net.namespace:
         conf.insert_json5("namespace", json.dumps(net.namespace))
     return conf
+
+
+class _Handles:
+    """Several Zenoh declarations undeclared as one (a latch's subscriber and queryable)."""
+
+    def __init__(self, *handles: object) -> None:
+        self.handles = handles
+
+    def undeclare(self) -> None:
+        for h in self.handles:
+            h.undeclare()  # type: ignore[attr-defined]
 
 
 class _ZenohToken(Token):
@@ -225,6 +236,36 @@ class ZenohBus(Bus):
         handle = self._handles.pop(id(item), None)
         if handle is not None and not self._closed:
             handle.undeclare()  # type: ignore[attr-defined]
+
+    # -- latched state (the operator's): a subscriber that keeps, a queryable that answers ----
+    QUERY_TIMEOUT_S = 2.0  # a latch that has not answered by then is not waited for
+
+    def _attach_latch(self, latch: Latch) -> None:
+        keep = latch.keep
+
+        def on_sample(sample: zenoh.Sample) -> None:  # Zenoh's thread (our own puts come here too)
+            keep(str(sample.key_expr), sample.payload.to_bytes())
+
+        def on_query(query: zenoh.Query) -> None:  # Zenoh's thread: answer from what is held
+            for key, data in latch.held(str(query.key_expr)):
+                query.reply(key, data)
+
+        self._handles[id(latch)] = _Handles(self.session.declare_subscriber(latch.key_expr, on_sample),
+                                            self.session.declare_queryable(latch.key_expr, on_query))
+
+    def _detach_latch(self, latch: Latch) -> None:
+        self._detach(latch)  # type: ignore[arg-type]
+
+    def _query(self, sub: Subscription) -> None:
+        push, wall = sub._push, time.time
+
+        def on_reply(reply: zenoh.Reply) -> None:  # Zenoh's thread: every latch's answer is queued
+            if reply.ok is not None:
+                push(str(reply.ok.key_expr), reply.ok.payload.to_bytes(), wall())
+
+        if not self._closed:
+            self.session.get(sub.key_expr, on_reply, target=zenoh.QueryTarget.ALL,
+                             consolidation=zenoh.ConsolidationMode.NONE, timeout=self.QUERY_TIMEOUT_S)
 
     # -- shutdown --------------------------------------------------------------------------
     def close(self) -> None:

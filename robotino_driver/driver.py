@@ -7,7 +7,7 @@ heading, and the bumper state, and on every :meth:`Driver.step` returns the velo
 
 1. **Stops** (exact zero, at once, bypassing the acceleration ramp): no command yet, no heading
    yet, heading older than ``heading_max_age_s``, newest command older than ``deadman_s``
-   (the deadman), the bumper latch, or shutdown.
+   (the deadman), the bumper latch, the operator's latched stop, or shutdown.
 2. **Velocity limits**, direction-preserving: ``|v| <= v_max`` (the Euclidean norm, frame-free
    and no looser than the firmware's per-axis limit), ``|omega| <= omega_max``.
 3. **Acceleration limits** on the world-frame change per period, direction-preserving:
@@ -37,6 +37,7 @@ class Stop(str, Enum):
     STALE_HEADING = "stale_heading"
     DEADMAN = "deadman"
     BUMPER = "bumper"
+    OPERATOR = "operator_stop"  # the operator's latched stop (palanquin operator stop ... release)
     SHUTDOWN = "shutdown"
 
 
@@ -133,6 +134,7 @@ class Driver:
         self._prev = np.zeros(3)  # last output, world frame
         self.bumper_pressed = False
         self.latched = False
+        self.operator_stop = False
         self.stopped_for_shutdown = False
 
     # -- inputs ---------------------------------------------------------------------------------
@@ -177,6 +179,10 @@ class Driver:
         self.latched = False
         return True
 
+    def set_operator_stop(self, stopped: bool) -> None:
+        """The operator's latched stop: while set, every step returns zero whatever comes in."""
+        self.operator_stop = bool(stopped)
+
     def shutdown(self) -> None:
         """From now on every step returns zero."""
         self.stopped_for_shutdown = True
@@ -189,6 +195,8 @@ class Driver:
     def stop_reason(self, now_s: float) -> Stop:
         if self.stopped_for_shutdown:
             return Stop.SHUTDOWN
+        if self.operator_stop:
+            return Stop.OPERATOR
         if self.latched:
             return Stop.BUMPER
         if self._cmd is None:

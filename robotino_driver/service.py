@@ -3,9 +3,11 @@
 Two threads, each with its own persistent HTTP connection (:class:`~robotino_driver.rest.RobotinoRest`),
 so a slow scan never delays a drive command:
 
-* **drive** (``rate_hz``, 20 Hz): waits on the bus for commands, poses and releases until the
-  next period, then :meth:`Driver.step` and ``POST /data/omnidrive``. A stop (deadman, bumper
-  latch, no heading, shutdown) sends exact zero at once; the last act on shutdown is a zero.
+* **drive** (``rate_hz``, 20 Hz): waits on the bus for commands, poses, releases and the
+  operator's run state until the next period, then :meth:`Driver.step` and ``POST
+  /data/omnidrive``. A stop (deadman, bumper latch, no heading, shutdown) sends exact zero at
+  once; the operator's latched stop sends zero the moment it arrives, not at the next period;
+  the last act on shutdown is a zero.
 * **poll**: ``GET`` odometry (heading for the frame conversion), bumper (the latch),
   distance sensors, laser scan (dropped after a 404: not fitted), power, each at its own
   rate from ``driver.poll``, and publishes them stamped with the wall-clock time of the reply.
@@ -16,6 +18,7 @@ Keys (``<r> = palanquin/<fleet>/robot/<id>``; messages of :mod:`contract.wire`):
 ``palanquin/<fleet>/pose``                         sub  PoseFrame: aligns odometry to world yaw
 ``<r>/cmd``                                        sub  Command: ``velocity`` (world) is driven
 ``<r>/release``                                    sub  Bumper with ``pressed=False``: release
+``palanquin/<fleet>/operator/mode``                sub  Mode (latched): STOPPED sends zero at once
 ``<r>/odom``                                       pub  Odometry (pose odometry frame, twist robot)
 ``<r>/scan``                                       pub  Scan: 9 infrared distances, max 0.41 m
 ``<r>/laser``                                      pub  Scan: ``/data/scan0`` where fitted
@@ -44,7 +47,7 @@ import numpy as np
 from contract import keys
 from contract.bus import Bus, Subscription, Token
 from contract.config.driver import DriverConfig
-from contract.messages import Bumper, Command, Odometry, PoseFrame, Scan, Telemetry
+from contract.messages import Bumper, Command, Mode, Odometry, PoseFrame, RunState, Scan, Telemetry
 from contract.wire import Reason
 from robotino_driver.driver import DriveLimits, Driver, HeadingEstimator, Stop
 from robotino_driver.rest import NOT_FITTED, RobotinoRest
@@ -55,6 +58,7 @@ IR_ANGLES_RAD = np.deg2rad(40.0 * np.arange(9))  # sensor k at 40 k deg from the
 IR_RANGE_MAX_M = 0.41  # the Robotino infrared sensors read up to about 0.4 m
 SHUTDOWN_ZERO_ATTEMPTS = 3
 BUMPER_REPEAT_S = 1.0  # an unchanged bumper state is re-published this often
+MODE_ASK_EVERY_S = 2.0  # while the operator's run state is unknown, ask its holders this often
 OPS_ROOT = "palanquin-ops"
 
 
@@ -88,6 +92,7 @@ class DriverCounters:
     bumper_latches: int = 0
     releases: int = 0
     releases_refused: int = 0  # release asked while the bumper still reports contact
+    operator_stops: int = 0  # transitions into the operator's latched stop
     published: int = 0
 
 
@@ -139,6 +144,9 @@ class DriverService:
         self._bumper_sent_s = -float("inf")
         self._token: Token | None = None
         self._subs: list[Subscription] = []
+        self.mode: Mode | None = None  # the operator's run state (highest revision seen)
+        self._stop_now = False  # the operator's stop arrived: POST zero without waiting for the tick
+        self._latch = None
 
     # -- lifecycle ------------------------------------------------------------------------------------
     def start(self) -> None:
@@ -147,7 +155,9 @@ class DriverService:
             self.bus.subscribe(keys.cmd(f, r), latest_only=True),
             self.bus.subscribe(keys.pose(f), latest_only=True),
             self.bus.subscribe(keys.release(f, r)),
+            self.bus.subscribe(keys.mode(f), depth=16, latched=True),
         ]
+        self._latch = self.bus.latch(keys.operator_all(f))  # we hold it too, for (re)starters
         self._threads = [
             threading.Thread(target=self._drive_loop, name=f"drive-{r}", daemon=True),
             threading.Thread(target=self._poll_loop, name=f"poll-{r}", daemon=True),
@@ -166,6 +176,11 @@ class DriverService:
         if self._token is not None:
             self._token.undeclare()
             self._token = None
+        if self._latch is not None:
+            try:
+                self._latch.close()
+            except Exception:  # the session may already be closing
+                pass
         for sub in self._subs:
             try:
                 sub.close()
@@ -188,7 +203,19 @@ class DriverService:
 
     # -- inputs from the bus (on the drive thread) ----------------------------------------------------
     def _take_inputs(self) -> None:
-        cmd_sub, pose_sub, release_sub = self._subs
+        cmd_sub, pose_sub, release_sub, mode_sub = self._subs
+        for rec in mode_sub.take():
+            msg = rec.msg
+            if isinstance(msg, Mode) and (self.mode is None or msg.revision > self.mode.revision):
+                self.mode = msg
+                stopped = msg.state is RunState.STOPPED
+                with self._lock:
+                    if stopped and not self.driver.operator_stop:
+                        self.counters.operator_stops += 1
+                        self._stop_now = True
+                    self.driver.set_operator_stop(stopped)
+                if stopped:
+                    log.warning("driver %s: operator's stop, driving zero until released", self.robot_id)
         now, wall = self.clock(), self.wall()
         for rec in cmd_sub.take():
             msg = rec.msg
@@ -235,6 +262,10 @@ class DriverService:
                 self.bus.wait(self._subs, next_s)
                 self._take_inputs()
                 now = self.clock()
+                if self._stop_now:  # the operator's stop: zero now, then the schedule goes on
+                    self._stop_now = False
+                    self._drive_once(now)
+                    continue
                 if now < next_s:
                     continue
                 if now - next_s > period:
@@ -287,6 +318,7 @@ class DriverService:
             (p.telemetry_hz, self._publish_telemetry),
         ]
         tasks = [(1.0 / hz, fn) for hz, fn in rates if hz > 0.0]
+        tasks.append((MODE_ASK_EVERY_S, self._ask_mode))
         due = [self.clock()] * len(tasks)
         while not self._stop.is_set():
             now = self.clock()
@@ -299,6 +331,12 @@ class DriverService:
                     due[j] = max(due[j] + period, now)
             self._stop.wait(max(0.0, min(due) - self.clock()) if due else 1.0)
         self._publish_telemetry()
+
+    def _ask_mode(self) -> None:
+        """Ask the holders of the operator's run state while we do not know it (a start before
+        the router, or one that nobody answered)."""
+        if self.mode is None and len(self._subs) == 4:
+            self._subs[3].refresh()
 
     def _next_k(self, key: str) -> int:
         k = self._k.get(key, 0)
@@ -402,6 +440,7 @@ class DriverService:
             "reachable": self.drive_rest.stats.reachable and self.poll_rest.stats.reachable,
             "stop": stop,
             "bumper_latched": latched,
+            "operator_mode": None if self.mode is None else self.mode.state.name.lower(),
             "heading_rad": heading,
             "output_robot_frame": out,
             "laser_fitted": self.laser_fitted,

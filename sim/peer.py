@@ -1,6 +1,6 @@
 """The simulator as a peer on the bus: it speaks exactly the keyspace the real robots speak.
 
-Per step k the :class:`SimNode` publishes the mission path, the pose frame k (ground truth
+Per step k the :class:`SimNode` publishes the pose frame k (ground truth
 as a perfect camera and odometry would report it) and, with a plate, the plate's ground
 truth; it collects every robot's command of step k from ``robot/<id>/cmd`` and advances
 the physics by one T_s. A robot whose command did not arrive keeps its previous one until the
@@ -8,6 +8,11 @@ drive watchdog of the real Robotino would stop it (``robot.drive_watchdog_s``, 2
 the last command: at T_s = 0.2 s the very next step), then it is driven to zero velocity; both
 are counted. A command is taken only from its own robot's key, for this step and within the
 robot's limits; anything else is dropped and counted by reason (:meth:`Bus.reject`).
+
+The scenario's mission goes the way the operator's does (``palanquin operator mission``): one
+latched :class:`~contract.messages.Mission` on ``palanquin/<fleet>/operator/mission`` at the first
+frame, held by the node's latch so that an agent that (re)starts asks for it and gets it at once.
+A mission of the operator with a higher revision replaces it (and the record follows it).
 
 The same node runs in the in-process runner (on the lockstep MemoryBus) and in
 ``palanquin sim`` (on Zenoh), lockstep or in real time.
@@ -39,7 +44,17 @@ from contract import keys
 from contract.bus import Bus, Received
 from contract.config.fleet import RobotModelConfig
 from contract.config.scenario import ScenarioConfig
-from contract.messages import Command, CommandMode, Map, PlateTruth, PoseFrame, Reference, Scan, Telemetry
+from contract.messages import (
+    Command,
+    CommandMode,
+    Map,
+    Mission,
+    PlateTruth,
+    PoseFrame,
+    Reference,
+    Scan,
+    Telemetry,
+)
 from contract.messages import Path as PathMsg
 from contract.wire import Reason
 from sim.record import Recorder, RunResult
@@ -50,7 +65,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("palanquin.sim")
 
-MISSION_EVERY_STEPS = 5  # re-send the mission this often (1 s at 0.2 s), for agents that (re)start
+SCENARIO_REVISION = 1  # the scenario's mission; any operator's (revision = its clock in ns) wins
 
 CAMERA = "cam0"  # the simulator's one overhead camera (CameraImage.camera = 0)
 Measure = Callable[[PoseFrame], PoseFrame]  # truth frame -> the frame a camera + localizer give
@@ -122,7 +137,12 @@ class SimNode:
         self.token = bus.declare_token(keys.alive(name, "sim", "sim"))
         self.key_pose, self.key_path, self.key_plate = keys.pose(name), keys.path(name), keys.plate(name)
         self.key_image = keys.camera_image(name, CAMERA)
+        self.key_mission = keys.mission(name)
         self.mission = np.asarray(scenario.reference.mission_m, dtype=float)
+        self.mission_revision = SCENARIO_REVISION
+        self.operator_latch = bus.latch(keys.operator_all(name))
+        self.missions = bus.subscribe(self.key_mission, depth=16)
+        self._mission_sent = False
         self.pending: dict[int, Command] = {}
         self.held = [Command(i, -1, CommandMode.VELOCITY, np.zeros(2), np.zeros(2)) for i in range(self.n)]
         self._robot_of_key = {keys.cmd(name, rid): i for i, rid in enumerate(fleet.ids)}
@@ -141,8 +161,12 @@ class SimNode:
     def publish_frame(self) -> PoseFrame:
         """Publish the mission, pose frame k and the plate's ground truth."""
         k = self.sim.k
-        if k % MISSION_EVERY_STEPS == 0:  # the mission does not change: often enough for a restart
-            self.bus.publish(self.key_path, PathMsg(-1, k, self.mission))
+        if not self._mission_sent:  # once: latched (held by our latch, asked for by (re)starters)
+            self.bus.publish(self.key_mission, Mission(self.mission_revision, self.mission))
+            self._mission_sent = True
+        for r in self.missions.take():  # the operator's newer mission replaces the scenario's
+            if isinstance(r.msg, Mission) and r.msg.revision > self.mission_revision:
+                self.mission, self.mission_revision = np.array(r.msg.waypoints_m), r.msg.revision
         for i, kind, key in self.sensor_keys:  # scans first: they belong to this frame
             sensor = (self.sim.scanners if kind == "scanner" else self.sim.infrared)[i]
             ranges = self.sim.scan(i, kind)
@@ -275,7 +299,8 @@ class SimNode:
 
     def close(self) -> None:
         self.token.undeclare()
-        for sub in (self.commands, self.telemetry, self.references, self.paths, self.maps):
+        self.operator_latch.close()
+        for sub in (self.commands, self.telemetry, self.references, self.paths, self.maps, self.missions):
             sub.close()
 
 

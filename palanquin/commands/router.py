@@ -6,6 +6,12 @@ routes for clients and peers, so this command is the router: it opens the sessio
 systemd ``READY=1``, pings the watchdog from its loop, and closes cleanly on SIGINT/SIGTERM
 (``STOPPING=1``).
 
+The router also holds the operator's latched state (``palanquin/<fleet>/operator/mission`` and
+``.../mode`` of every fleet, as raw bytes: it decodes nothing) and answers queries for it, so a
+service that (re)starts learns the mission and the run state from the lab's one always-on
+machine even when the operator's laptop is gone; in the secure configuration it is the only one
+allowed to answer (deploy/zenoh/router-secure.json5).
+
 SIGUSR1 is a watchdog drill: the loop stops pinging (as a hung loop would) while the process
 stays up, so ``systemctl kill -s SIGUSR1 palanquin-router`` must end in a watchdog restart.
 """
@@ -24,6 +30,7 @@ from pathlib import Path
 
 import zenoh
 
+from contract import keys
 from contract.config.loader import ConfigError
 from contract.sdnotify import Notifier
 from palanquin.commands._common import Endpoints
@@ -33,6 +40,29 @@ log = logging.getLogger(__name__)
 DEFAULT_LISTEN = ("tcp/0.0.0.0:7447",)
 STATUS_EVERY_S = 5.0  # refresh the STATUS= line (connected sessions) this often
 IDLE_WAKE_S = 1.0  # loop period when no watchdog is armed
+OPERATOR_KEYS = f"**/{keys.operator_all()}"  # every fleet's, with or without a namespace prefix
+
+
+class OperatorLatch:
+    """The newest sample of every operator key, held and served (Bus.latch without a fleet)."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.held: dict[str, bytes] = {}
+        self._sub = session.declare_subscriber(OPERATOR_KEYS, self._on_sample)
+        self._queryable = session.declare_queryable(OPERATOR_KEYS, self._on_query)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:  # Zenoh's thread; a dict store is atomic
+        self.held[str(sample.key_expr)] = sample.payload.to_bytes()
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        asked = str(query.key_expr)
+        for key, data in list(self.held.items()):
+            if keys.intersects(asked, key):
+                query.reply(key, data)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self._queryable.undeclare()
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -140,6 +170,7 @@ def main(cfg: zenoh.Config, notifier: Notifier | None = None) -> int:
         with zenoh.open(cfg) as session:
             listening = json.loads(cfg.get_json("listen/endpoints") or "[]")
             where = ", ".join(listening) if isinstance(listening, list) else str(listening)
+            latch = OperatorLatch(session)
             log.info("router %s listening on %s", session.zid(), where)
             notifier.ready(f"routing on {where}; {_connected(session)}")
             period_s = notifier.ping_interval_s or IDLE_WAKE_S
@@ -158,6 +189,7 @@ def main(cfg: zenoh.Config, notifier: Notifier | None = None) -> int:
                     next_status_s = time.monotonic() + STATUS_EVERY_S
                 signals.wait(period_s)
             notifier.stopping("stopping on request")
+            latch.close()
             log.info("router stopping")
     except zenoh.ZError as exc:
         log.error("cannot run the router: %s", exc)

@@ -20,6 +20,8 @@ from contract.messages import (
     ImageEncoding,
     Iterate,
     Map,
+    Mission,
+    Mode,
     Odometry,
     Path,
     Plan,
@@ -27,6 +29,7 @@ from contract.messages import (
     PoseFrame,
     Probe,
     Reference,
+    RunState,
     Scan,
     Telemetry,
 )
@@ -188,6 +191,16 @@ def references(draw: st.DrawFn) -> Reference:
     return Reference(draw(st.integers(0, N - 1)), draw(_K), draw(arrays((H + 1, 2))), scale)
 
 
+@st.composite
+def missions(draw: st.DrawFn) -> Mission:
+    return Mission(draw(_K), draw(arrays((draw(st.integers(1, 10)), 2))))
+
+
+@st.composite
+def modes(draw: st.DrawFn) -> Mode:
+    return Mode(draw(_K), draw(st.sampled_from(RunState)))
+
+
 ALL_MESSAGES = st.one_of(
     pose_frames(),
     plans(),
@@ -203,6 +216,8 @@ ALL_MESSAGES = st.one_of(
     probes(),
     camera_images(),
     references(),
+    missions(),
+    modes(),
 )
 HEADERS = st.fixed_dictionaries({"seq": st.integers(0, 2**64 - 1), "send_time_s": _FINITE})
 

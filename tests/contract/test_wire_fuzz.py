@@ -58,7 +58,7 @@ def test_random_bytes_are_rejected_without_raising(data: bytes) -> None:
     assert isinstance(assert_valid_or_rejected(data), Rejected)
 
 
-_MTYPES = st.one_of(st.integers(1, 13), st.integers(0, 255))
+_MTYPES = st.one_of(st.integers(1, 16), st.integers(0, 255))
 _ROBOTS = st.one_of(st.integers(-1, N), st.integers(-(2**31), 2**31 - 1))
 _SIZES = st.sampled_from([0, 1, 2, 3, N, H, 13, TELEMETRY_COUNT])
 _COUNTS = st.lists(st.one_of(_SIZES, st.integers(0, 2**32 - 1)), max_size=4)
