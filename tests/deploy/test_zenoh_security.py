@@ -35,7 +35,7 @@ MACHINES = ("router", "r1", "r2", "r3", "r4", "r5", "cam", "operator")  # one ce
 
 
 def machine_of(user: str) -> str:
-    """The machine whose certificate a service presents (docs/deploy.md, section 6)."""
+    """The machine whose certificate a service presents (docs/deploy.md, section 9)."""
     return {"localization": "cam", "operator": "operator"}.get(user, user.split("-")[0])
 
 
