@@ -61,8 +61,13 @@ def main(
     stop: threading.Event,
     exit_with_sim: bool = False,
     notifier: Notifier | None = None,
+    stall: threading.Event | None = None,
 ) -> int:
-    """Serve robot ``robot_id`` until ``stop`` is set (or the simulator leaves, if asked)."""
+    """Serve robot ``robot_id`` until ``stop`` is set (or the simulator leaves, if asked).
+
+    ``stall`` is the watchdog drill (SIGUSR1 under ``palanquin agent``): once set, the loop stops
+    stepping and pinging, as a hung loop would, so systemd's watchdog must kill and restart it.
+    """
     from contract.probe import ProbeResponder
 
     notifier = notifier or Notifier()
@@ -72,7 +77,7 @@ def main(
     notifier.ready(f"robot {robot_id} ({fleet.controller.scheme}): waiting for pose frames")
     log.info("agent %s of fleet %s up (%s, %s)", robot_id, fleet.name, fleet.controller.scheme,
              "lockstep" if lockstep else "real time")
-    last_k, last_frame_s, sim_seen = -1, bus.now_s(), False
+    last_k, last_frame_s, sim_seen, was_held = -1, bus.now_s(), False, None
     max_age = fleet.network.pose_max_age_s
     longest_s = 0.25 + (0.0 if lockstep else fleet.controller.ts_s)  # one wait, one step
     t_loop, rejoin_until = bus.now_s(), -1.0
@@ -88,6 +93,11 @@ def main(
 
     try:
         while not stop.is_set():
+            if stall is not None and stall.is_set():
+                log.warning("robot %s: loop stalled on purpose (watchdog drill); no pings", robot_id)
+                notifier.status("watchdog drill: loop stalled on purpose (SIGUSR1), no pings")
+                stop.wait()
+                break
             stalled_since(t_loop)  # during the last step
             t_loop = bus.now_s()
             notifier.watchdog()
@@ -118,10 +128,12 @@ def main(
                 last_k, last_frame_s = frame.k, bus.now_s()
                 drive(node.step(frame), bus, lockstep_timeout_s=fleet.network.lockstep_timeout_s,
                       notifier=notifier, stop=stop)
-                if frame.k % 25 == 0:
+                if frame.k % 25 == 0 or node._stopped != was_held:
                     c = node.counters
+                    held = f"; holding the robot: {node.stop_reason}" if node._stopped else ""
                     notifier.status(f"step {frame.k}: {c.deadline_misses} deadline misses, "
-                                    f"{c.candidates_used} candidates, {c.stopped_steps} stopped steps")
+                                    f"{c.candidates_used} candidates, {c.stopped_steps} stopped steps{held}")
+                    was_held = node._stopped
             elif not lockstep and last_k >= 0 and bus.now_s() - last_frame_s > max_age:
                 # No pose for too long: hold the robot (the driver's deadman would too, later).
                 bus.publish(node.key_cmd, Command(node.index, last_k, CommandMode.VELOCITY,

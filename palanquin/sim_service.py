@@ -28,6 +28,7 @@ from sim.peer import CAMERA, SimNode, rest_figures, start_rest
 from sim.rest import RestEmulation, SimulatedRobotLink
 
 log = logging.getLogger("palanquin.sim")
+WORLD_JPEG_QUALITY = 90  # --world: frames as JPEG (~200 kB instead of 2.6 MB; pose error < 0.2 mm)
 
 
 def camera_area_m(scenario: ScenarioConfig) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -78,6 +79,9 @@ def main(
     with_localization: bool = False,
     with_driver: bool = False,
     wait_for: tuple[tuple[str, str], ...] = (),
+    world: bool = False,
+    rest_hosts: list[str] | None = None,
+    rest_port: int = 0,
 ) -> int:
     """Run the scenario as a peer until done; write the run directory. Returns an exit code.
 
@@ -88,7 +92,15 @@ def main(
     to ``out/rest.json``, wait for every driver's token, and drive the robots by what arrives
     over REST. Both files exist before the sim's own token appears. ``wait_for``: more
     (role, id) liveliness tokens the start barrier waits for (``tool/recorder``, say).
+
+    ``world`` (``palanquin rehearse``'s world host): both of the above, and the node publishes no
+    mission (the operator gives it) and no pose frame (the camera PC's localization makes them
+    from the rendered camera); robot i's REST API is on ``rest_hosts[i]:rest_port`` (one address
+    per robot), and every POST is written to ``out/rest_posts.json`` at the end.
     """
+    if world:
+        with_localization = with_driver = True
+        lockstep = False
     if with_driver and lockstep:
         raise ConfigError("command line", "--with-driver", "needs real time (--realtime): the REST "
                           "path carries no step index to wait for")
@@ -111,23 +123,29 @@ def main(
     links: dict[int, SimulatedRobotLink] = {}
     apis: dict[str, RestEmulation] = {}
     if with_driver:
-        links, apis = start_rest(scenario)
+        links, apis = start_rest(scenario, rest_hosts, rest_port)
         urls = {rid: api.url for rid, api in apis.items()}
         (out / "rest.json").write_text(json.dumps(urls, indent=2) + "\n")
         log.info("REST emulation: %s", ", ".join(f"{r} {u}" for r, u in urls.items()))
         wanted |= {keys.alive(fleet.name, "driver", rid) for rid in fleet.ids}
     try:
         return _serve(scenario, bus, lockstep, duration_s, out, start_timeout_s, stop, wanted, render, links,
-                      apis)
+                      apis, publish_mission=not world)
     finally:
+        if world:  # every POST each robot's API took: [monotonic time s, vx, vy, omega]
+            posts = {rid: [list(map(float, c)) for c in api.stats.commands] for rid, api in apis.items()}
+            (out / "rest_posts.json").write_text(json.dumps(posts) + "\n")
         for api in apis.values():
             api.close()
 
 
 def _serve(scenario, bus, lockstep, duration_s, out, start_timeout_s, stop, wanted, render, links,
-           apis) -> int:
+           apis, publish_mission: bool = True) -> int:
     fleet = scenario.fleet
-    node = SimNode(scenario, bus, render=render, links=links, realtime=not lockstep)
+    # The world's frames cross a network and a router: JPEG (a real camera's go over its cable)
+    node = SimNode(scenario, bus, render=render, links=links, realtime=not lockstep,
+                   publish_mission=publish_mission,
+                   jpeg_quality=None if publish_mission else WORLD_JPEG_QUALITY)
     alive = bus.watch_alive(keys.alive_all(fleet.name))
     deadline = bus.now_s() + start_timeout_s
     while not wanted <= set(alive.alive()):  # the start barrier

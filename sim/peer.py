@@ -107,13 +107,20 @@ class SimNode:
     realtime : bool
         The drive watchdog runs on the bus's wall clock (a late command still drives the robot
         until drive_watchdog_s after it arrived); in lockstep on the simulated clock.
+    publish_mission : bool
+        Publish the scenario's mission (False: a "world" that stands in for the room only; the
+        operator gives the mission, ``palanquin rehearse``).
+    jpeg_quality : int, optional
+        Send rendered images as JPEG of this quality (1-100) instead of raw pixels.
     """
 
     def __init__(
         self, scenario: ScenarioConfig, bus: Bus, *, clock_offset_s: float = 0.0,
         measure: Measure | None = None, render: Render | None = None,
         links: dict[int, SimulatedRobotLink] | None = None, realtime: bool = False,
+        publish_mission: bool = True, jpeg_quality: int | None = None,
     ) -> None:
+        self.jpeg_quality = jpeg_quality
         if measure is not None and render is not None:
             raise ValueError("measure, render: give at most one (in-process or rendered localization)")
         self.scenario, self.bus = scenario, bus
@@ -140,9 +147,10 @@ class SimNode:
         self.key_mission = keys.mission(name)
         self.mission = np.asarray(scenario.reference.mission_m, dtype=float)
         self.mission_revision = SCENARIO_REVISION
-        self.operator_latch = bus.latch(keys.operator_all(name))
+        # Holds the operator's state for (re)starting agents, unless it is only the world
+        self.operator_latch = bus.latch(keys.operator_all(name)) if publish_mission else None
         self.missions = bus.subscribe(self.key_mission, depth=16)
-        self._mission_sent = False
+        self._mission_sent = not publish_mission
         self.pending: dict[int, Command] = {}
         self.held = [Command(i, -1, CommandMode.VELOCITY, np.zeros(2), np.zeros(2)) for i in range(self.n)]
         self._robot_of_key = {keys.cmd(name, rid): i for i, rid in enumerate(fleet.ids)}
@@ -179,7 +187,8 @@ class SimNode:
         if self.render is not None:  # the camera's picture of the truth; the localizer makes the frame
             from sim.camera import to_camera_image
 
-            self.bus.publish(self.key_image, to_camera_image(self.render(frame), 0, k, frame.capture_time_s))
+            self.bus.publish(self.key_image, to_camera_image(self.render(frame), 0, k, frame.capture_time_s,
+                                                             self.jpeg_quality))
         else:
             self.bus.publish(self.key_pose, frame if self.measure is None else self.measure(frame))
         self.recorder.reference(self.mission[-1], self.fleet.offsets_m)
@@ -299,7 +308,8 @@ class SimNode:
 
     def close(self) -> None:
         self.token.undeclare()
-        self.operator_latch.close()
+        if self.operator_latch is not None:
+            self.operator_latch.close()
         for sub in (self.commands, self.telemetry, self.references, self.paths, self.maps, self.missions):
             sub.close()
 
@@ -313,8 +323,11 @@ def within_limits(cmd: Command, robot: RobotModelConfig, rel_tol: float = 0.1) -
 
 
 # -- the emulated Robotino REST APIs in front of the simulated robots ------------------------
-def start_rest(scenario: ScenarioConfig) -> tuple[dict[int, SimulatedRobotLink], dict[str, RestEmulation]]:
-    """One REST emulation per robot on 127.0.0.1 (a free port each), in front of its link."""
+def start_rest(
+    scenario: ScenarioConfig, hosts: list[str] | None = None, port: int = 0,
+) -> tuple[dict[int, SimulatedRobotLink], dict[str, RestEmulation]]:
+    """One REST emulation per robot in front of its link: on 127.0.0.1 with a free port each, or
+    robot i on ``hosts[i]`` and ``port`` (one address per robot, as in a lab)."""
     from sim.rest import RestEmulation, SimulatedRobotLink
 
     links: dict[int, SimulatedRobotLink] = {}
@@ -322,7 +335,8 @@ def start_rest(scenario: ScenarioConfig) -> tuple[dict[int, SimulatedRobotLink],
     try:
         for i, rid in enumerate(scenario.fleet.ids):
             links[i] = SimulatedRobotLink(np.asarray(scenario.start_m[i], dtype=float))
-            apis[rid] = RestEmulation(links[i])
+            apis[rid] = (RestEmulation(links[i]) if hosts is None
+                         else RestEmulation(links[i], port, host=hosts[i]))
             apis[rid].start()
     except OSError:
         for api in apis.values():

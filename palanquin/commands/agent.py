@@ -1,4 +1,9 @@
-"""``palanquin agent``: one robot's agent (the service systemd runs on each robot)."""
+"""``palanquin agent``: one robot's agent (the service systemd runs on each robot).
+
+SIGUSR1 is a watchdog drill, as for ``palanquin router``: the loop stops stepping and pinging
+while the process stays up, so ``systemctl kill -s SIGUSR1 palanquin-agent@r1`` must end in a
+watchdog restart (the lab rehearsal does it, docs/deploy.md).
+"""
 
 from __future__ import annotations
 
@@ -41,7 +46,12 @@ def main(args: argparse.Namespace) -> int:
     fleet.index(args.robot)  # a ConfigError naming the fleet file if the id is unknown
 
     from agent import service  # after the checks: a bad input is reported at once
+    import signal
+    import threading
+
     stop = install_stop_handlers()
+    stall = threading.Event()
+    signal.signal(signal.SIGUSR1, lambda *_: stall.set())
     with open_bus(fleet, args) as bus:
         return service.main(fleet, args.robot, bus, lockstep=args.lockstep, stop=stop,
-                            exit_with_sim=args.scenario is not None)
+                            exit_with_sim=args.scenario is not None, stall=stall)

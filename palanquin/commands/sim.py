@@ -41,6 +41,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--wait-for", action="append", default=[], metavar="ROLE/ID",
                    help="also wait for this liveliness token before the first step (repeatable), e.g. "
                    "tool/recorder: nothing of the run is sent before that service is listening")
+    p.add_argument("--world", action="store_true",
+                   help="the rehearsal's world host: --with-localization --with-driver --realtime, no "
+                   "mission (the operator gives it); REST APIs on --rest-hosts")
+    p.add_argument("--rest-hosts", metavar="IP,IP,...", help="with --world: robot i's REST API on the i-th "
+                   "address (one per robot, fleet order)")
+    p.add_argument("--rest-port", type=int, default=80, help="with --world: the REST APIs' port (default 80)")
     p.set_defaults(func=main)
 
 
@@ -57,6 +63,12 @@ def main(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise ConfigError("command line", f"--wait-for[{j}]", f"must be ROLE/ID ({exc})") from None
     scenario = load_scenario_with(args, args.scenario)
+    hosts = None
+    if args.world:
+        hosts = [h for h in (args.rest_hosts or "").split(",") if h]
+        if len(hosts) != scenario.fleet.n:
+            raise ConfigError("command line", "--rest-hosts", f"needs {scenario.fleet.n} addresses (one per "
+                              f"robot), got {len(hosts)}")
     if args.with_driver:
         args.lockstep = False  # the REST path has no step index: real time only
     out = args.out or Path("runs") / f"{scenario.name}-{scenario.fleet.controller.scheme}-swarm"
@@ -66,4 +78,5 @@ def main(args: argparse.Namespace) -> int:
                          duration_s=args.duration or scenario.duration_s,
                          out=out, start_timeout_s=args.start_timeout, stop=stop,
                          with_localization=args.with_localization, with_driver=args.with_driver,
-                         wait_for=tuple((role, sid) for role, sid, _ in wait_for))
+                         wait_for=tuple((role, sid) for role, sid, _ in wait_for),
+                         world=args.world, rest_hosts=hosts, rest_port=args.rest_port)

@@ -1,0 +1,44 @@
+"""``palanquin rehearse``: the lab of docs/deploy.md on one machine, as deployed (see
+:mod:`palanquin.rehearsal`): network namespaces per machine, the installed units under a live
+systemd, the world's physics behind the Robotino REST APIs, the operator's mission, a watchdog
+drill and a latched stop. Needs root; exits 2 (with the reason) where the machine cannot.
+
+    sudo palanquin rehearse --out runs/rehearsal
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from contract.config.loader import ConfigError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("rehearse", help="the whole lab on one machine: namespaces, systemd, units")
+    p.add_argument("--out", type=Path, default=Path("runs/rehearsal"),
+                   help="run directory (not under /tmp; replaced)")
+    p.add_argument("--scenario", default="formation_acquisition", help="the world's scenario")
+    p.add_argument("--scheme", default="idmpc", help="the controller scheme (velocity commands: idmpc)")
+    p.add_argument("--duration", type=float, help="the world's run [s] (default: the scenario's)")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from palanquin.rehearsal import preflight, rehearse
+
+    reason = preflight()
+    if reason is not None:
+        print(f"palanquin rehearse: cannot run here: {reason}", file=sys.stderr)
+        return 2
+    try:
+        summary = rehearse(args.out, scenario_name=args.scenario, scheme=args.scheme,
+                           duration_s=args.duration)
+    except ValueError as exc:
+        raise ConfigError("command line", "--out", str(exc)) from None
+    keys = ("start_to_first_step_s", "doctor_exit", "watchdog_recovery_s", "stop_latency_s")
+    print(json.dumps({k: summary.get(k) for k in keys}, indent=2))
+    print(f"run directory: {args.out}")
+    return 0
