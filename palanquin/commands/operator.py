@@ -42,7 +42,7 @@ from contract import keys
 from contract.config.fleet import FleetConfig, load_fleet
 from contract.config.loader import ConfigError
 from contract.messages import Command, Mission, Mode, PoseFrame, RunState, Telemetry
-from contract.wire import MAX_PATH_POINTS, Envelope
+from contract.wire import MAX_PATH_POINTS, Envelope, encode
 from palanquin.commands._common import add_network_args, open_bus
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
@@ -141,8 +141,12 @@ def publish_confirmed(bus, key: str, msg: Mission | Mode, timeout_s: float) -> i
     the same revision is harmless: holders keep the highest revision, and so do the services.
     """
     deadline = time.monotonic() + timeout_s
+    data = encode(msg, fleet=bus.fleet, seq=0, send_time_s=time.time())
     while True:
-        bus.publish(key, msg)
+        # session.put, not a declared publisher: a fresh session's publisher may hold its first
+        # puts back until it has learnt of a matching subscriber (seen through the secure router)
+        bus.session.put(key, data, congestion_control=zenoh.CongestionControl.DROP,
+                        priority=zenoh.Priority.REAL_TIME, express=True)
         answers = held(bus.session, bus.decoder, key, timeout_s=CONFIRM_PERIOD_S)
         confirmed = [m for m in answers if m.revision >= msg.revision]
         if confirmed or time.monotonic() >= deadline:

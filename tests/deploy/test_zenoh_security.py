@@ -56,12 +56,12 @@ def lab_ca(tmp_path_factory: pytest.TempPathFactory) -> Path:
     if shutil.which("openssl") is None:
         pytest.skip("openssl is not installed; cannot make test certificates")
     d = tmp_path_factory.mktemp("tls")
-    _openssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2", "-subj", "/CN=palanquin lab CA",
-             "-keyout", "ca.key", "-out", "ca.pem", cwd=d)
+    ec = ("-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes")  # fast to make
+    _openssl("req", "-x509", *ec, "-days", "2", "-subj", "/CN=palanquin lab CA", "-keyout", "ca.key",
+             "-out", "ca.pem", cwd=d)
     for name in MACHINES:
         san = "IP:127.0.0.1,DNS:localhost" if name == "router" else f"DNS:{name}"
-        _openssl("req", "-newkey", "rsa:2048", "-nodes", "-subj", f"/CN={name}", "-keyout", f"{name}.key",
-                 "-out", f"{name}.csr", cwd=d)
+        _openssl("req", *ec, "-subj", f"/CN={name}", "-keyout", f"{name}.key", "-out", f"{name}.csr", cwd=d)
         (d / f"{name}.ext").write_text(f"subjectAltName={san}\n")
         _openssl("x509", "-req", "-in", f"{name}.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial",
                  "-days", "2", "-extfile", f"{name}.ext", "-out", f"{name}.pem", cwd=d)
