@@ -45,9 +45,10 @@ def main(args: argparse.Namespace) -> int:
         fleet = scheme_overrides(load_fleet(args.config), args)
     fleet.index(args.robot)  # a ConfigError naming the fleet file if the id is unknown
 
-    from agent import service  # after the checks: a bad input is reported at once
     import signal
     import threading
+
+    from agent import service  # after the checks: a bad input is reported at once
 
     stop = install_stop_handlers()
     stall = threading.Event()
