@@ -43,7 +43,9 @@ from contract.config.fleet import FleetConfig, load_fleet
 from contract.config.loader import ConfigError
 from contract.messages import Command, Mission, Mode, PoseFrame, RunState, Telemetry
 from contract.wire import MAX_PATH_POINTS, Envelope, encode
-from palanquin.commands._common import add_network_args, open_bus
+from palanquin.commands._common import TIMEOUT, Number, add_network_args, existing_file, open_bus
+
+COORD = Number(ge=-1e6, le=1e6)  # a waypoint coordinate [m], world frame
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
 CONFIRM_TIMEOUT_S = 5.0  # publish until a holder confirms, at most this long
@@ -61,15 +63,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--config", required=True, metavar="FLEET.yaml", help="fleet file (or built-in name)")
     add_network_args(p)
-    p.add_argument("--timeout-s", type=float, default=CONFIRM_TIMEOUT_S,
+    p.add_argument("--timeout-s", type=TIMEOUT, default=CONFIRM_TIMEOUT_S,
                    help=f"how long to wait for a holder to confirm [s] (default {CONFIRM_TIMEOUT_S:g})")
     verbs = p.add_subparsers(dest="verb", metavar="VERB", required=True)
     m = verbs.add_parser("mission", help="send the mission: a goal point or waypoints (world frame, m)")
     g = m.add_mutually_exclusive_group(required=True)
-    g.add_argument("--goal", nargs=2, type=float, metavar=("X", "Y"), help="the COM's goal [m]")
-    g.add_argument("--via", nargs=2, type=float, action="append", metavar=("X", "Y"),
+    g.add_argument("--goal", nargs=2, type=COORD, metavar=("X", "Y"), help="the COM's goal [m]")
+    g.add_argument("--via", nargs=2, type=COORD, action="append", metavar=("X", "Y"),
                    help="a waypoint [m], repeatable, in order; the last is the goal")
-    g.add_argument("--file", type=Path, metavar="WAYPOINTS.yaml", help="YAML with 'waypoints: [[x, y], ...]'")
+    g.add_argument("--file", type=existing_file, metavar="WAYPOINTS.yaml",
+                   help="YAML with 'waypoints: [[x, y], ...]'")
     for verb, text in (("pause", "hold every robot at zero velocity (resume continues)"),
                        ("resume", "continue after a pause (does not lift a stop)"),
                        ("stop", "latched stop: agents command zero and drivers send zero until release"),
@@ -78,7 +81,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     s = verbs.add_parser("status", help="a table of the formation: per robot alive, step, ages, driver")
     s.add_argument("--watch", action="store_true", help="refresh until Ctrl-C")
     s.add_argument("--json", action="store_true", help="print the table as JSON")
-    s.add_argument("--listen-s", type=float, default=STATUS_LISTEN_S, help="listen this long per table [s]")
+    s.add_argument("--listen-s", type=TIMEOUT, default=STATUS_LISTEN_S, help="listen this long per table [s]")
     p.set_defaults(func=_run)
 
 

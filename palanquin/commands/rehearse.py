@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from contract.config.loader import ConfigError
+from palanquin.commands._common import TIMEOUT
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -22,7 +23,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="run directory (not under /tmp; replaced)")
     p.add_argument("--scenario", default="formation_acquisition", help="the world's scenario")
     p.add_argument("--scheme", default="idmpc", help="the controller scheme (velocity commands: idmpc)")
-    p.add_argument("--duration", type=float, help="the world's run [s] (default: the scenario's)")
+    p.add_argument("--duration", type=TIMEOUT, help="the world's longest run [s] (default 150; it ends "
+                   "once the formation has arrived)")
     p.set_defaults(func=_run)
 
 

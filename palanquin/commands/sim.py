@@ -8,6 +8,7 @@ from pathlib import Path
 from palanquin.commands._common import (
     DURATION,
     TIMEOUT,
+    Number,
     add_formation_args,
     add_mode_args,
     add_network_args,
@@ -46,7 +47,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "mission (the operator gives it); REST APIs on --rest-hosts")
     p.add_argument("--rest-hosts", metavar="IP,IP,...", help="with --world: robot i's REST API on the i-th "
                    "address (one per robot, fleet order)")
-    p.add_argument("--rest-port", type=int, default=80, help="with --world: the REST APIs' port (default 80)")
+    p.add_argument("--rest-port", type=Number(ge=1, le=65535, integer=True), default=80,
+                   help="with --world: the REST APIs' port (default 80)")
     p.set_defaults(func=main)
 
 
