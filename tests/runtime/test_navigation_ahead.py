@@ -18,7 +18,7 @@ from agent.node import AgentNode
 from contract import keys
 from contract.bus import MemoryHub
 from contract.config.scenario import load_scenario
-from contract.messages import Command, Iterate, Path, Plan, PoseFrame, Reference, Scan
+from contract.messages import Command, Iterate, Mission, Path, Plan, PoseFrame, Reference, Scan
 from contract.wire import Decoder
 from palanquin.runner import drive_lockstep
 from sim.peer import SimNode
@@ -78,8 +78,8 @@ def test_reference_k_plus_1_is_the_navigator_on_frame_k_its_scans_and_the_plans_
                 finals.setdefault(m.k, {})[m.robot] = m
             elif isinstance(m, Reference):
                 refs[m.k] = m
-            elif isinstance(m, Path) and m.robot == -1:
-                mission = m.waypoints_m
+            elif isinstance(m, Mission) or (isinstance(m, Path) and m.robot == -1):
+                mission = m.waypoints_m  # the scenario's mission (a latched Mission since issue 19)
     steps = len(per_step)
     assert sorted(refs) == list(range(steps + 1))  # the last one was made in the last step
 
