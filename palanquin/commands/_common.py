@@ -18,7 +18,15 @@ import threading
 from collections.abc import Iterator
 from pathlib import Path
 
-from contract.config.fleet import ITERATIONS_MAX, SCHEMES, TS_MAX_S, TS_MIN_S, FleetConfig, load_fleet
+from contract.config.fleet import (
+    ITERATIONS_MAX,
+    ROBOTS_MAX,
+    SCHEMES,
+    TS_MAX_S,
+    TS_MIN_S,
+    FleetConfig,
+    load_fleet,
+)
 from contract.config.formation import SHAPES
 from contract.config.loader import ConfigError
 from contract.config.network import endpoint_problem
@@ -220,7 +228,7 @@ def add_scheme_args(p: argparse.ArgumentParser) -> None:
 
 
 def add_formation_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--robots", type=int, metavar="N",
+    p.add_argument("--robots", type=Number(ge=2, le=ROBOTS_MAX, integer=True), metavar="N",
                    help="run the scenario with a generated formation of N robots (3-20 measured)")
     p.add_argument("--formation", choices=SHAPES,
                    help="the generated formation's shape (default: the fleet's, else grid)")

@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from contract.config.fleet import DENSE_QP_MAX, HORIZON_MAX, ROBOTS_MAX
-from palanquin.commands._common import DURATION, CommandLineError, Number
+from palanquin.commands._common import DURATION, CommandLineError, Number, NumberList
 
 ROBOTS = Number(ge=2, le=ROBOTS_MAX, integer=True)
 REPEATS = Number(ge=1, le=100_000, integer=True)
@@ -33,8 +33,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     m.add_argument("--repeats", type=REPEATS, default=3)
     m.set_defaults(func=sim)
     c = what.add_parser("scale", help="both schemes and the central MPC for N robots (formation_acquisition)")
-    c.add_argument("--robots", default="3,5,10,15,20", help="comma-separated N (3-20 measured)")
-    c.add_argument("--steps", type=int, default=25, help="lockstep steps per scheme and N")
+    c.add_argument("--robots", type=NumberList(ge=2, le=ROBOTS_MAX, integer=True), default="3,5,10,15,20",
+                   help="comma-separated N (3-20 measured)")
+    c.add_argument("--steps", type=Number(ge=1, le=10_000, integer=True), default=25,
+                   help="lockstep steps per scheme and N")
     c.add_argument("--shape", default="grid", choices=("grid", "ring", "two_rows"))
     c.add_argument("--plot", type=Path, help="also write the pictures against N to this PNG")
     c.add_argument("--json", action="store_true", help="print JSON instead of a table")
@@ -90,15 +92,8 @@ def recording(args: argparse.Namespace) -> int:
 
 def scale(args: argparse.Namespace) -> int:
     from benchmarks.bench_scale import bench_scale, format_table, plot
-    from contract.config.loader import ConfigError
 
-    try:
-        robots = tuple(int(x) for x in args.robots.split(","))
-    except ValueError:
-        raise ConfigError("command line", "--robots",
-                          f"must be comma-separated integers, got {args.robots!r}") from None
-    if any(n < 2 or n > 32 for n in robots):
-        raise ConfigError("command line", "--robots", f"each N must be in [2, 32], got {args.robots}")
+    robots = tuple(int(n) for n in args.robots)
     result = bench_scale(robots, args.steps, args.shape)
     if args.plot:
         plot(result, args.plot)
