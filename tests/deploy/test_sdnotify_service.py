@@ -64,8 +64,14 @@ def start_router(notify_path: str, port: int) -> subprocess.Popen:
     )
 
 
-def stop(proc: subprocess.Popen) -> int:
-    if proc.poll() is None:
+def stop(proc: subprocess.Popen, grace_s: float = 10.0) -> int:
+    """Wait for the exit a SIGTERM already asked for; signal only if none comes within ``grace_s``.
+
+    A second SIGTERM must not race the first one's shutdown: Python restores the default
+    handlers while it finalizes, so a signal then ends the process with -15 instead of 0."""
+    try:
+        return proc.wait(timeout=grace_s)
+    except subprocess.TimeoutExpired:
         proc.send_signal(signal.SIGTERM)
     try:
         return proc.wait(timeout=20)
@@ -121,7 +127,7 @@ def test_stalled_router_loop_stops_watchdog_pings(notify_socket: tuple[socket.so
                 assert "WATCHDOG" not in msg, "a stalled loop still pinged the watchdog"
         assert proc.poll() is None, "the process should be alive (only its loop is stuck)"
     finally:
-        code = stop(proc)
+        code = stop(proc, grace_s=0.0)  # nothing asked it to stop yet
     assert code == 0
 
 
