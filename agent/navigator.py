@@ -88,6 +88,63 @@ class Navigator:
                 nominal_clearance_m=footprint_m(self.offsets_m, 1.0, self.radius_m, cfg.margin_m),
             )
         self.goal_m = mission[-1]
+        self.no_path = False  # the last plan found no path to the goal (unreachable as mapped)
+        self.lead_in_misses = 0  # replans that had no room to brake before the new path turns
+
+    @property
+    def planner_failures(self) -> int:
+        """Plans that found no path (each step the blocked path could not be replaced)."""
+        return 0 if self.replanner is None else self.replanner.failures
+
+    def _replan(self, com_m: np.ndarray, polygons: list) -> bool:
+        """Plan the first path, or replace a blocked one without a jump in the reference.
+
+        A new path starts where the reference can turn onto it: the reference goes on along the
+        old path (the lead-in, free at the old clearance) until it has slowed to the junction
+        speed v_j(theta) of the new path's turn (:meth:`TrajectoryTimer.lead_in_for`); a few
+        rounds of planning from farther ahead find that point. With no room for it (the old
+        path is blocked closer than the braking distance), the longest free lead-in is taken and
+        the miss counted."""
+        rp, timer = self.replanner, self.timer
+        if rp.path is None:  # the first path starts at the measured COM, the reference at rest
+            new, clearance = rp.candidate(com_m, polygons)
+            self.no_path = new is None
+            if new is None:
+                return False
+            rp.accept(new, clearance)
+            timer.set_path(new)
+            return True
+        if not rp.blocked(timer.remaining_path(after_junction=True), polygons):
+            return False
+        free = free_arc_length(timer.path, timer.sigma_m, polygons, rp.path_clearance_m,
+                               sides=rp.sides) - timer.sigma_m
+        free = max(free - 1e-3, 0.0)
+        # a lead-in still ahead is kept up to its junction: the braking towards it has begun
+        lead, found = min(timer.junction_ahead_m(), free), None
+        for _ in range(4):
+            new, clearance = rp.candidate(timer.point_ahead(lead), polygons)
+            if new is None:
+                break
+            _, need = timer.lead_in_for(new, lead)
+            found = (new, clearance, lead)
+            if need <= lead + 1e-6 or lead >= free:
+                break
+            lead = min(need, free)
+        else:
+            # not converged: brake to the slowest junction speed, which suffices for any turn
+            lead = min(timer.arc_to_slow_m(timer.junction_speed_m_s(np.pi)), free)
+            new, clearance = rp.candidate(timer.point_ahead(lead), polygons)
+            if new is not None:
+                found = (new, clearance, lead)
+        self.no_path = found is None
+        if found is None:
+            return False
+        new, clearance, lead = found
+        if timer.lead_in_for(new, lead)[1] > lead + 1e-6:
+            self.lead_in_misses += 1
+        rp.accept(new, clearance)
+        timer.set_path(new, lead_in_m=lead)
+        return True
 
     def measured_scale(self, positions_m: np.ndarray) -> float:
         """The formation's present size: the largest ratio of a robot's distance from the
@@ -133,14 +190,8 @@ class Navigator:
         state = self.scaler.step(np.where(np.isfinite(closest_m), closest_m, np.inf))
         new_path, self._announce = self._announce, None
         polygons = self.map.polygons
-        if self.replanner is not None:
-            remaining = self.timer.remaining_path() if self.replanner.path is not None else None
-            # A new path starts where the reference is (not at the measured COM): the reference
-            # then continues from its own position, without a step.
-            start = self.timer.position_m if self.replanner.path is not None else np.asarray(com_m, float)
-            if self.replanner.update(start, remaining, polygons):
-                self.timer.set_path(self.replanner.path)
-                new_path = self.replanner.path.points_m.copy()
+        if self.replanner is not None and self._replan(np.asarray(com_m, float), polygons):
+            new_path = self.timer.path.points_m.copy()
         stop = None
         if polygons:
             # The reference waits where the formation, at the larger of its planned and its

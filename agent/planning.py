@@ -466,18 +466,32 @@ class Replanner:
         -------
         bool : True if ``self.path`` is new.
         """
-        if self.path is not None:
-            rest = self.path if remaining is None else remaining
-            if not path_blocked(rest, polygons_m, self.path_clearance_m, sides=self.sides):
-                return False
-        new, clearance = self._plan(np.asarray(position_m, dtype=float), polygons_m)
+        if self.path is not None and not self.blocked(remaining, polygons_m):
+            return False
+        new, clearance = self.candidate(np.asarray(position_m, dtype=float), polygons_m)
+        if new is None:
+            return False
+        self.accept(new, clearance)
+        return True
+
+    def blocked(self, remaining: Path | np.ndarray | None, polygons_m: list) -> bool:
+        """Whether the remaining path (None: the whole current path) enters the expanded map."""
+        rest = self.path if remaining is None else remaining
+        return rest is None or path_blocked(rest, polygons_m, self.path_clearance_m, sides=self.sides)
+
+    def candidate(self, start_m: np.ndarray, polygons_m: list) -> tuple[Path | None, float | np.ndarray]:
+        """A new path from ``start_m`` and the clearance it was planned with, without adopting
+        it; a plan that finds no path counts in ``failures`` (the old path, if any, is kept)."""
+        new, clearance = self._plan(np.asarray(start_m, dtype=float), polygons_m)
         if new is None:
             self.failures += 1
-            return False
+        return new, clearance
+
+    def accept(self, path: Path, clearance_m: float | np.ndarray) -> None:
+        """Adopt ``path`` (planned with ``clearance_m``) as the current path."""
         if self.path is not None:
             self.replans += 1
-        self.path, self.path_clearance_m = new, clearance
-        return True
+        self.path, self.path_clearance_m = path, clearance_m
 
     def _plan(self, start: np.ndarray, polygons_m: list) -> tuple[Path | None, float]:
         tight = plan(start, self.goal_m, polygons_m, self.clearance_m, sides=self.sides)

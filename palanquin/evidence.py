@@ -73,9 +73,12 @@ def summarize(result: RunResult) -> dict:
         "wall_time_s": result.wall_time_s,
         "sim_time_s": result.steps * ctrl.ts_s,
         "collisions": collisions(result),
+        "collision_events": collision_events(result),
+        "clearance_m": clearance_figures(result),
         "plate": result.plate,
         **navigation_figures(result),
         **motion_figures(result),
+        **outcome(result),
     }
 
 
@@ -123,6 +126,8 @@ def navigation_figures(result: RunResult, goal_tol_m: float = 0.05) -> dict:
     return {
         "path_length_m": float(np.linalg.norm(np.diff(com, axis=0), axis=1).sum()),
         "replans": max(len(result.paths) - 1, 0),
+        "goal_error_final_m": float(np.linalg.norm(com[-1] - result.scenario.reference.com_m)),
+        "navigator": result.navigation,
         "min_formation_scale": float(result.scales.min()) if result.scales is not None else 1.0,
         "time_to_goal_s": None if arrive is None else arrive * ts,
     }
@@ -133,6 +138,122 @@ def collisions(result: RunResult) -> dict[str, int]:
     kinds = [e.kind for e in result.events if isinstance(e, CollisionEvent)]
     rr, ro = kinds.count("robot_robot"), kinds.count("robot_obstacle")
     return {"robot_robot": rr, "robot_obstacle": ro, "total": rr + ro}
+
+
+STUCK_DISTANCE_M = 0.1  # a formation that moved less than this over stuck_s made no progress
+
+
+def clearances_m(result: RunResult) -> tuple[np.ndarray, np.ndarray]:
+    """Signed gaps at every sampling instant [m]: (K+1, N, P) robot rim to obstacle j (< 0:
+    overlapping, by the penetration depth) and (K+1,) the smallest rim-to-rim gap between two
+    robots (inf for one robot)."""
+    from sim.world import Obstacles
+
+    r = 0.5 * result.fleet.robot.diameter_m
+    pos = result.positions
+    k1, n = pos.shape[:2]
+    flat = pos.reshape(-1, 2)
+    world = result.scenario.world.obstacles
+    obs = np.zeros((k1, n, len(world)))
+    for j, o in enumerate(world):
+        one = Obstacles([o.polygon_m], [o.name])
+        d = one.distance_to_edges(flat).min(axis=1)
+        d = np.where(one.inside(flat)[:, 0], -d, d)
+        obs[:, :, j] = (d - r).reshape(k1, n)
+    if n > 1:
+        diff = pos[:, :, None, :] - pos[:, None, :, :]
+        dist = np.linalg.norm(diff, axis=3) + np.where(np.eye(n, dtype=bool), np.inf, 0.0)
+        pair = dist.min(axis=(1, 2)) - 2.0 * r
+    else:
+        pair = np.full(k1, np.inf)
+    return obs, pair
+
+
+def clearance_figures(result: RunResult) -> dict:
+    """The smallest clearance of the run: robot rim to obstacle and rim to rim, with when and who."""
+    obs, pair = clearances_m(result)
+    ts = result.fleet.controller.ts_s
+    out: dict = {"robot_obstacle": None, "robot_robot": None}
+    if obs.size:
+        k, i, j = np.unravel_index(int(np.argmin(obs)), obs.shape)
+        out["robot_obstacle"] = {"min_m": float(obs[k, i, j]), "t_s": k * ts, "robot": result.fleet.ids[i],
+                                 "obstacle": result.scenario.world.obstacles[j].name}
+    if np.isfinite(pair).any():
+        k = int(np.argmin(pair))
+        out["robot_robot"] = {"min_m": float(pair[k]), "t_s": k * ts}
+    return out
+
+
+def collision_events(result: RunResult) -> list[dict]:
+    """Each collision: time, robot, what it hit and how deep (the largest overlap measured at the
+    sampling instants of that contact; a contact shorter than a period is measured at its ends)."""
+    obs, _ = clearances_m(result)
+    ts, ids, r = result.fleet.controller.ts_s, result.fleet.ids, 0.5 * result.fleet.robot.diameter_m
+    out = []
+    for e in result.events:
+        if not isinstance(e, CollisionEvent):
+            continue
+        k0 = int(np.floor(e.t_s / ts + 1e-9))
+        if e.kind == "robot_obstacle":
+            gap = obs[:, e.robot, e.other]
+        else:
+            gap = np.linalg.norm(result.positions[:, e.robot] - result.positions[:, e.other], axis=1) - 2 * r
+        k1 = k0 + 1
+        while k1 < len(gap) and gap[k1] < 0.0:
+            k1 += 1
+        depth = max(0.0, -float(gap[max(k0, 0):min(k1 + 1, len(gap))].min()))
+        item = {"t_s": float(e.t_s), "kind": e.kind, "robot": ids[e.robot], "penetration_m": depth}
+        item["obstacle" if e.kind == "robot_obstacle" else "other_robot"] = (
+            e.name if e.kind == "robot_obstacle" else ids[e.other])
+        out.append(item)
+    return out
+
+
+def outcome(result: RunResult) -> dict:
+    """How the mission ended: "reached", "unreachable" (the goal is inside an obstacle, the
+    smallest formation cannot stand there, or the navigator found no path), "stuck" (short of the
+    goal and no progress for the fleet's stuck_s) or "not_reached" (still under way at the end)."""
+    from sim.world import Obstacles
+
+    sc, fleet = result.scenario, result.fleet
+    goal = sc.reference.com_m
+    ts = fleet.controller.ts_s
+    nav = fleet.navigation
+    reason = ""
+    if navigation_figures(result)["time_to_goal_s"] is not None:
+        return {"outcome": "reached",
+                "outcome_reason": f"the COM is within 0.05 m of the goal {goal.tolist()}"}
+    obstacles = Obstacles([o.polygon_m for o in sc.world.obstacles], [o.name for o in sc.world.obstacles])
+    inside = obstacles.inside(goal[None])[0] if len(obstacles) else np.zeros(0, bool)
+    if inside.any():
+        name = obstacles.names[int(np.argmax(inside))]
+        return {"outcome": "unreachable",
+                "outcome_reason": f"the goal {goal.tolist()} is inside obstacle {name!r}"}
+    if nav is not None and sc.reference.kind == "goal" and len(obstacles):
+        robots = goal + nav.scaling.min_scale * fleet.offsets_m
+        hit = obstacles.disc_overlaps(robots, 0.5 * fleet.robot.diameter_m).any(axis=0)
+        if hit.any():
+            name = obstacles.names[int(np.argmax(hit))]
+            return {"outcome": "unreachable", "outcome_reason": (
+                f"at the goal {goal.tolist()} even the smallest formation (scale {nav.scaling.min_scale}) "
+                f"overlaps obstacle {name!r}")}
+    report = result.navigation or {}
+    if report.get("no_path"):
+        return {"outcome": "unreachable", "outcome_reason": (
+            f"the navigator found no path to the goal {goal.tolist()} on its map "
+            f"({report.get('planner_failures', 0)} plans failed)")}
+    stuck_s = nav.stuck_s if nav is not None else 30.0
+    window = int(round(stuck_s / ts))
+    com = result.positions.mean(axis=1)
+    if result.steps >= window:
+        moved = float(np.linalg.norm(com[-window - 1:] - com[-window - 1], axis=1).max())
+        if moved < STUCK_DISTANCE_M:
+            left = float(np.linalg.norm(com[-1] - goal))
+            return {"outcome": "stuck", "outcome_reason": (
+                f"{left:.2f} m short of the goal, the formation moved {moved:.3f} m "
+                f"in the last {stuck_s:g} s")}
+    reason = f"{float(np.linalg.norm(com[-1] - goal)):.2f} m short of the goal at the end of the run"
+    return {"outcome": "not_reached", "outcome_reason": reason}
 
 
 def _percentiles(values: np.ndarray) -> dict[str, float]:
@@ -275,6 +396,8 @@ def write_topdown(result: RunResult, out: Path, snapshots: int = 4) -> list[str]
     plate_poses += [tr.pose[-1] for tr in result.plate_traces]
 
     expanded = _expander(result)
+    hits = [(int(np.floor(e.t_s / ts + 1e-9)), e.robot)
+            for e in result.events if isinstance(e, CollisionEvent)]
 
     def frame(k: int) -> np.ndarray:
         mapped = _map_at(result, k)
@@ -282,7 +405,8 @@ def write_topdown(result: RunResult, out: Path, snapshots: int = 4) -> list[str]
         overlay = Overlay(com_m=result.positions[k].mean(axis=0), path_m=_path_at(result, k),
                           polygons=polygons)
         pose = plate_poses[k] if k < len(plate_poses) else None
-        return view.draw(result.positions[k], pose, overlay, text=f"{sc.name}  t = {k * ts:5.1f} s")
+        img = view.draw(result.positions[k], pose, overlay, text=f"{sc.name}  t = {k * ts:5.1f} s")
+        return _draw_traces_and_collisions(img, view, result, k, hits)
 
     written = []
     arrived = navigation_figures(result)["time_to_goal_s"]
@@ -301,6 +425,26 @@ def write_topdown(result: RunResult, out: Path, snapshots: int = 4) -> list[str]
     except (OSError, cv2.error) as exc:
         log.warning("no video: %s", exc)
     return written
+
+
+def _draw_traces_and_collisions(img: np.ndarray, view, result: RunResult, k: int,
+                                hits: list[tuple[int, int]]) -> np.ndarray:
+    """Each robot's driven trace up to step k in its colour; a red ring and cross where a
+    robot was at the onset of each collision up to step k."""
+    import cv2
+
+    from sim.render import ROBOT_BGR
+
+    for i in range(result.fleet.n):
+        pts = view.to_px(result.positions[: k + 1, i])
+        cv2.polylines(img, [pts.reshape(-1, 1, 2)], False, ROBOT_BGR[i % len(ROBOT_BGR)], 1, cv2.LINE_AA)
+    r = view.robot_radius_px + 4
+    for kk, i in hits:
+        if kk <= k:
+            c = tuple(int(v) for v in view.to_px(result.positions[min(kk + 1, k), i][None])[0])
+            cv2.circle(img, c, r, (0, 0, 255), 2, cv2.LINE_AA)
+            cv2.drawMarker(img, c, (0, 0, 255), cv2.MARKER_TILTED_CROSS, 2 * r, 2, cv2.LINE_AA)
+    return img
 
 
 def _path_at(result: RunResult, k: int) -> np.ndarray | None:

@@ -13,6 +13,8 @@ import time
 from collections.abc import Generator, Iterable
 from pathlib import Path
 
+import numpy as np
+
 from agent.node import AgentNode, Wait
 from contract.bus import Fault, MemoryHub
 from contract.config.scenario import ScenarioConfig
@@ -31,6 +33,7 @@ def run(
     seed: int = 0,
     measure: Measure | None = None,
     record: Path | None = None,
+    settle_s: float | None = None,
 ) -> RunResult:
     """Run ``scenario`` with the scheme of its fleet's controller section.
 
@@ -40,6 +43,8 @@ def run(
     localizer: ``run(scenario, measure=palanquin.sim_service.rendered_localization(scenario).measure)``.
     ``record``: an MCAP file that gets every message on the network, as ``palanquin record``
     writes it (docs/recording.md); the clock in the headers is the virtual one, k T_s.
+    ``settle_s``: end the run once the formation's COM has stayed within 0.05 m of the mission's
+    goal, at rest (every robot slower than 1 cm/s), for this long (None: run the whole duration).
     """
     fleet = scenario.fleet
     ts = fleet.controller.ts_s
@@ -57,6 +62,7 @@ def run(
                               plate_thickness_m=None if plate is None else plate.thickness_m)
         tap = Tap(hub.connect(decoder, queue_depth=fleet.recording.queue_depth), fleet, recording)
     t0 = time.perf_counter()
+    goal, settled, need = scenario.reference.com_m, 0, None if settle_s is None else int(round(settle_s / ts))
     try:
         for k in range(steps):
             hub.set_step(k)
@@ -66,8 +72,16 @@ def run(
             world.advance()
             if tap is not None:
                 tap.drain()
+            if need is not None:
+                sim = world.sim
+                near = np.linalg.norm(sim.positions.mean(axis=0) - goal) <= 0.05
+                settled = settled + 1 if near and np.abs(sim.velocities).max() < 0.01 else 0
+                if settled >= need:
+                    steps = k + 1
+                    break
         hub.set_step(steps)
         result = world.result(time.perf_counter() - t0)
+        result.navigation = navigation_report(agents)
         for a in agents:
             a.close()
         world.close()
@@ -77,6 +91,21 @@ def run(
         if recording is not None:
             recording.close()
     return result
+
+
+def navigation_report(agents: list[AgentNode]) -> dict | None:
+    """What the mapping robot's navigator knows that the ground truth does not: whether its last
+    plan found a path, how many plans failed, how many replans had no room to brake."""
+    nav = next((a.navigator for a in agents if a.navigator is not None), None)
+    if nav is None:
+        return None
+    return {
+        "no_path": bool(nav.no_path),
+        "planner_failures": int(nav.planner_failures),
+        "replans": int(nav.replans),
+        "lead_in_misses": int(nav.lead_in_misses),
+        "junction_violations": int(nav.timer.junction_violations),
+    }
 
 
 def drive_lockstep(steps: list[Generator[Wait, None, object]]) -> None:

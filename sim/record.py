@@ -44,6 +44,7 @@ class RunResult:
     maps: list[tuple[int, list[np.ndarray]]] = field(default_factory=list)  # (k, polygons) as mapped
     scales: np.ndarray | None = None  # (K+1,) formation scale per step (navigation runs)
     wall_time_s: float = 0.0
+    navigation: dict | None = None  # the navigator's own report (in-process runs): planner failures, ...
 
     @property
     def steps(self) -> int:

@@ -59,6 +59,7 @@ class TimingConfig:
     tracking_error_m: float = 0.15  # e_t0: predicted tracking error that halves the speed
     scale_rate_per_s: float = 0.05  # w0: scale rate that halves the speed
     min_fraction: float = 0.1  # f_min: the reference never stalls on the error factor alone
+    corner_cluster_m: float = 0.5  # vertices closer than this are one turn (octagon edges ~0.24 m)
 
     def __post_init__(self) -> None:
         for name in (
@@ -67,6 +68,7 @@ class TimingConfig:
             "formation_error_m",
             "tracking_error_m",
             "scale_rate_per_s",
+            "corner_cluster_m",
         ):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name}: expected > 0, got {getattr(self, name)}")
@@ -111,6 +113,7 @@ class NavigationConfig:
     # True: Reference(k+1) is computed from frame k after command k is out, off the critical
     # path (the sensing is one T_s older); False: from frame k+1 while every robot waits for it
     reference_ahead: bool = True
+    stuck_s: float = 30.0  # a formation short of its goal that has not moved 0.1 m for this long is stuck
     mapping: MappingConfig = field(default_factory=MappingConfig)
     timing: TimingConfig = field(default_factory=TimingConfig)
     scaling: ScalingConfig = field(default_factory=ScalingConfig)
@@ -169,6 +172,7 @@ def parse_navigation(s: Section, robot_ids: tuple[str, ...], offsets_m: np.ndarr
         max_overhang_m=s.number("max_overhang_m", d.max_overhang_m, gt=0.0, le=10.0),
         teammate_margin_m=s.number("teammate_margin_m", d.teammate_margin_m, ge=0.0, le=10.0),
         reference_ahead=s.boolean("reference_ahead", d.reference_ahead),
+        stuck_s=s.number("stuck_s", d.stuck_s, gt=0.0, le=3600.0),
         mapping=_sub(s, "mapping", MappingConfig),
         timing=_sub(s, "timing", TimingConfig),
         scaling=_sub(s, "scaling", ScalingConfig),

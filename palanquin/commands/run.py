@@ -50,12 +50,22 @@ def main(args: argparse.Namespace) -> int:
     recording = out / "run.mcap" if args.record else None
     result = run(scenario, duration_s=args.duration, record=recording)
     summary = write_run(result, out)
+    # distance to where the mission ends, not to the reference (which may never have moved)
     print(
-        f"{scenario.name} [{fleet.controller.scheme}] {summary['steps']} steps: "
-        f"COM error final {summary['com_error_final_m']:.4f} m, rms {summary['com_error_rms_m']:.3f} m, "
-        f"formation rms {summary['formation_error_rms_m']:.3f} m, "
+        f"{scenario.name} [{fleet.controller.scheme}] {summary['steps']} steps: {summary['outcome']}, "
+        f"goal error final {summary['goal_error_final_m']:.4f} m, COM tracking rms "
+        f"{summary['com_error_rms_m']:.3f} m, formation rms {summary['formation_error_rms_m']:.3f} m, "
         f"solve median {summary['solve_time_us']['median']:.0f} us"
     )
+    c = summary["collisions"]
+    if c["total"]:
+        first = summary["collision_events"][0]
+        other = first.get("obstacle", first.get("other_robot"))
+        print(f"{c['total']} collisions, the first at t = {first['t_s']:.1f} s: {first['robot']} and "
+              f"{other}, {first['penetration_m'] * 100:.1f} cm deep")
     print(f"evidence in {out}/: summary.json, trace.csv, {', '.join(summary['pictures'])}"
           + (", run.mcap" if recording is not None else ""))
+    if summary["outcome"] in ("unreachable", "stuck"):
+        log.error("%s: %s", summary["outcome"], summary["outcome_reason"])
+        return 1
     return 0
