@@ -355,11 +355,14 @@ class TrajectoryTimer:
         """The speed closest to v_want in [v - a T, v_hi] whose step keeps
         |r(k+1) - 2 r(k) + r(k-1)| <= a T^2; the least violating one if none does."""
         a_dt, ts = self.config.a_max_m_s2 * self.ts_s, self.ts_s
-        cand = np.unique(np.clip(np.concatenate([[v_want], np.linspace(v - a_dt, max(v_hi, v - a_dt), 41)]),
-                                 0.0, None))
-        s_new = np.minimum(np.minimum(s + cand * ts, length), max(stop, s))
-        acc = np.linalg.norm(self.path.point_at(s_new) - 2.0 * here + prev, axis=1)
-        ok = acc <= a_dt * ts * (1.0 + 1e-9)
+        for n in (41, 801):  # a coarse grid first; the feasible set can be a narrow interval
+            grid = np.linspace(v - a_dt, max(v_hi, v - a_dt), n)
+            cand = np.unique(np.clip(np.concatenate([[v_want], grid]), 0.0, None))
+            s_new = np.minimum(np.minimum(s + cand * ts, length), max(stop, s))
+            acc = np.linalg.norm(self.path.point_at(s_new) - 2.0 * here + prev, axis=1)
+            ok = acc <= a_dt * ts * (1.0 + 1e-9)
+            if ok.any():
+                break
         if ok.any():
             j = int(np.argmin(np.abs(cand - v_want) + np.where(ok, 0.0, np.inf)))
         else:

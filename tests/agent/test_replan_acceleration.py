@@ -52,7 +52,7 @@ def drive(name: str, steps: int) -> dict:
             turns.append(float(theta[j[0]]) if len(j) else 0.0)
             # a replan whose old path was blocked closer than the braking distance ("miss") has
             # no room to turn within the bound: counted by the navigator, checked apart
-            windows.append((k, nav.timer.junctions_m, lead, nav.lead_in_misses > misses))
+            windows.append((k, nav.timer.junctions_m, lead, nav.lead_in_misses > misses, turns[-1]))
         sigmas.append(nav.timer.sigma_m)  # of refs[k + 1]
         paths.append(nav.timer.path)
         refs.append(out.com_m[0])
@@ -71,14 +71,12 @@ def test_reference_acceleration_stays_within_its_limit_across_every_replan(name,
     refs, ts, a_max = run["refs"], run["ts"], run["a_max"]
     acc = np.linalg.norm(refs[2:] - 2 * refs[1:-1] + refs[:-2], axis=1) / ts**2  # acc[k-1] is at step k
     assert len(run["replans"]) >= 3
-    if name == "u_trap":
-        assert max(run["turns"]) > np.radians(120.0)  # the U's back wall turns the path back
     sig, paths = run["sigmas"], run["paths"]
-    checked = 0
     windows = [w for w in run["windows"] if not w[3]]
     misses = len(run["windows"]) - len(windows)
     assert misses == run["nav"].lead_in_misses and misses <= 0.2 * len(run["windows"])
-    for k0, junction, path, _ in windows:
+    reached_turns = []  # the turns of the junctions that were crossed while their path was in force
+    for k0, junction, path, _, turn in windows:
         steps = []
         # refs[k] is at sig[k - 1] on paths[k - 1]; the junction lies between refs[k-1] and refs[k+1]
         for k in range(k0 + 1, len(refs) - 1):
@@ -86,11 +84,15 @@ def test_reference_acceleration_stays_within_its_limit_across_every_replan(name,
                 break
             if any(sig[k - 2] - 1e-9 <= j <= sig[k] + 1e-9 for j in junction):
                 steps.append(k)
+        steps = [k for k in steps if 1 <= k < len(refs) - 1]
         for k in steps:
-            if 1 <= k < len(refs) - 1:
-                assert acc[k - 1] <= a_max * (1 + 1e-6), (k0, k, acc[k - 1])
-                checked += 1
-    assert checked >= 2 * len(windows)
+            assert acc[k - 1] <= a_max * (1 + 1e-6), (k0, k, acc[k - 1])
+        if steps:
+            reached_turns.append(turn)
+    # most replans are superseded before their junction (the map keeps growing): not vacuous
+    assert len(reached_turns) >= 3
+    if name == "u_trap":  # the turn back out of the U was crossed, within the bound
+        assert max(reached_turns) > np.radians(120.0)
     # continuous in position: no step longer than v_max T
     v_max = run["nav"].cfg.timing.v_max_m_s
     assert np.all(np.linalg.norm(np.diff(refs, axis=0), axis=1) <= v_max * ts + 1e-9)
