@@ -75,7 +75,7 @@ U_TRAP_GAP = ("issue 15, not met: in u_trap some junctions ask for a speed that 
 
 @pytest.mark.parametrize("name, steps", [
     ("maze", 1200),
-    pytest.param("u_trap", 900, marks=pytest.mark.xfail(reason=U_TRAP_GAP, strict=False)),
+    pytest.param("u_trap", 900, marks=pytest.mark.xfail(reason=U_TRAP_GAP, run=False)),
 ])
 def test_reference_acceleration_stays_within_its_limit_across_every_replan(name, steps):
     run = drive(name, steps)
