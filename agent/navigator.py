@@ -97,15 +97,29 @@ class Navigator:
         return 0 if self.replanner is None else self.replanner.failures
 
     def _replan(self, com_m: np.ndarray, polygons: list) -> bool:
-        """Plan the first path, or replace a blocked one without a jump in the reference.
+        """Plan the first path, or replace a blocked one (True: the timer follows a new path).
 
-        A new path starts where the reference can turn onto it: the reference goes on along the
-        old path (the lead-in, free at the old clearance) until it has slowed to the junction
-        speed v_j(theta) of the new path's turn (:meth:`TrajectoryTimer.lead_in_for`); a few
-        rounds of planning from farther ahead find that point. With no room for it (the old
-        path is blocked closer than the braking distance), the longest free lead-in is taken and
-        the miss counted."""
+        Off (``timing.replan_lead_in``, the default) a blocked path is replaced by one planned
+        from the reference's position. On, without a jump in the reference: a new path starts
+        where the reference can turn onto it: the reference goes on along the old path (the
+        lead-in, free at the old clearance) until it has slowed to the junction speed v_j(theta)
+        of the new path's turn (:meth:`TrajectoryTimer.lead_in_for`); a few rounds of planning
+        from farther ahead find that point. With no room for it (the old path is blocked closer
+        than the braking distance), the longest free lead-in is taken and the miss counted."""
         rp, timer = self.replanner, self.timer
+        if not timer.config.replan_lead_in:
+            # Off (the default): a new path starts where the reference is (not at the measured
+            # COM), and the reference continues from its own position at its speed, without a step.
+            start = timer.position_m if rp.path is not None else com_m
+            if rp.path is not None and not rp.blocked(timer.remaining_path(), polygons):
+                return False
+            new, clearance = rp.candidate(start, polygons)
+            self.no_path = new is None
+            if new is None:
+                return False
+            rp.accept(new, clearance)
+            timer.set_path(new)
+            return True
         if rp.path is None:  # the first path starts at the measured COM, the reference at rest
             new, clearance = rp.candidate(com_m, polygons)
             self.no_path = new is None

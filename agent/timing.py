@@ -18,11 +18,14 @@ speed allowed at a corner turning by theta: v_corner + (v_max - v_corner) max(co
 Corner and end limits take priority over the acceleration bound only through the braking
 curves, which are built with the same deceleration a, so they never ask for more.
 
-Corners are taken per cluster: consecutive vertices closer than ``corner_cluster_m`` to each
-other (the expansion of an obstacle by an octagon splits one turn into several vertices) share
-the speed of their whole turn, theta = sum of the cluster's turning angles (capped at pi).
+Corners may be taken per cluster (``corner_cluster_m`` > 0; 0, the default, is per vertex):
+consecutive vertices closer than ``corner_cluster_m`` to each other (the expansion of an obstacle
+by an octagon splits one turn into several vertices) share the speed of their whole turn,
+theta = sum of the cluster's turning angles (capped at pi).
 
-A replan never makes the reference jump. The new path is joined to the old one where the
+With ``replan_lead_in`` (opt-in; off, a replanned path is followed from the reference's
+projection onto it at the present speed, as before issue 15) a replan never makes the
+reference jump. The new path is joined to the old one where the
 reference can turn onto it (:meth:`TrajectoryTimer.set_path` with ``lead_in_m``: along the old
 path for that arc length, then the new path); at the junction, where the direction turns by
 theta in one period, the speed is at most
@@ -122,13 +125,16 @@ class TrajectoryTimer:
             new = Path(np.vstack([lead, new.points_m[1:]]))
             self._junctions = [*carried, float(np.hypot(*np.diff(lead, axis=0).T).sum())]
             keep_progress = False
-        elif self.speed_m_s > 0.0:
+        elif self.speed_m_s > 0.0 and self.config.replan_lead_in:
             self._junctions = [0.0 if not keep_progress else new.project(here)]
         self.path = new
         self.sigma_m = new.project(here) if keep_progress else 0.0
         self._corner_s = new.cumulative_m[1:-1].copy()
-        self._corner_v = np.maximum(self.corner_speed_m_s(self._cluster_turns_rad(new)),
-                                    self._reachable_m_s(self._corner_s - self.sigma_m))
+        # Corner speeds: v_c = v_corner + (v_max - v_corner) max(cos theta, 0) per cluster; with
+        # replan_lead_in off (the default) no junction is held and a corner asks for v_c as it is.
+        self._corner_v = self.corner_speed_m_s(self._cluster_turns_rad(new))
+        if self.config.replan_lead_in:
+            self._corner_v = np.maximum(self._corner_v, self._reachable_m_s(self._corner_s - self.sigma_m))
         theta = new.turn_angles_rad()[1:-1]
         for junction in self._junctions:
             # The junction: the direction turns in one period, so |Δv| = 2 v sin(theta/2) <= a T.
@@ -141,7 +147,7 @@ class TrajectoryTimer:
         theta = path.turn_angles_rad()[1:-1]
         s = path.cumulative_m[1:-1]
         out = theta.copy()
-        if len(theta) == 0:
+        if len(theta) == 0 or self.config.corner_cluster_m <= 0.0:  # 0: each vertex its own turn
             return out
         # clusters: runs of turning vertices whose neighbours are closer than corner_cluster_m
         gap = np.diff(s) >= self.config.corner_cluster_m
@@ -343,7 +349,8 @@ class TrajectoryTimer:
                 s_new, v_new, ok = self._hold_acceleration(prev, here, s, v, v_new, min(v_geo, v + a_dt),
                                                            length, stop)
                 violated |= k == 0 and not ok
-            prev, here = here, self.path.point_at(s_new)
+            if junctions.size:  # the last two points, for the acceleration held at a junction
+                prev, here = here, self.path.point_at(s_new)
             s, v = s_new, v_new
         self.junction_violations += int(violated)
         self._prev_m = self.path.point_at(sigma[0])

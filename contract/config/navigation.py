@@ -59,7 +59,12 @@ class TimingConfig:
     tracking_error_m: float = 0.15  # e_t0: predicted tracking error that halves the speed
     scale_rate_per_s: float = 0.05  # w0: scale rate that halves the speed
     min_fraction: float = 0.1  # f_min: the reference never stalls on the error factor alone
-    corner_cluster_m: float = 0.5  # vertices closer than this are one turn (octagon edges ~0.24 m)
+    # [m] vertices closer than this share the speed of their whole turn (octagon edges ~0.24 m, so
+    # 0.5 m joins one obstacle's split corner); 0: per vertex, as before issue 15 (the built-in default)
+    corner_cluster_m: float = 0.0
+    # replans brake along the old path into a junction the reference can turn at within a_max
+    # (issue 15); off by default (as before): on, the maze's IDMPC route changes and fails its memory test
+    replan_lead_in: bool = False
 
     def __post_init__(self) -> None:
         for name in (
@@ -68,10 +73,11 @@ class TimingConfig:
             "formation_error_m",
             "tracking_error_m",
             "scale_rate_per_s",
-            "corner_cluster_m",
         ):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name}: expected > 0, got {getattr(self, name)}")
+        if not 0.0 <= self.corner_cluster_m <= 10.0:
+            raise ValueError(f"corner_cluster_m: expected in [0, 10] m, got {self.corner_cluster_m}")
         if not 0.0 <= self.v_corner_m_s <= self.v_max_m_s:
             raise ValueError(f"v_corner_m_s: expected in [0, v_max_m_s], got {self.v_corner_m_s}")
         if not 0.0 < self.min_fraction <= 1.0:

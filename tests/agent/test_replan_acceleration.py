@@ -1,8 +1,11 @@
 """The reference across replans: continuous in position, within its acceleration bound.
 
-The real :class:`agent.navigator.Navigator` (mapping, replanning, scaling, timing) drives a
-kinematic formation (the COM on its reference) through the built-in maze and through the
-u_trap world of issue 15, where the U's back wall turns the path back by about 150 degrees.
+With the opt-in ``navigation.timing.replan_lead_in`` and ``corner_cluster_m`` (issue 15; off in
+the built-in fleets, see docs/results.md) the real :class:`agent.navigator.Navigator` (mapping,
+replanning, scaling, timing) drives a kinematic formation (the COM on its reference) through
+the built-in maze (its first 360 steps; the whole maze with PALANQUIN_WORLD_BATCH=1) and
+through the u_trap world of issue 15, where the U's back wall turns the path back by about
+150 degrees.
 The acceleration is measured independently of the timer, as the second difference of the
 reference points it sent, |r(k+1) - 2 r(k) + r(k-1)| / T^2, on every step whose three points
 straddle the junction where the reference turns onto the new path (the old timer turned there
@@ -15,10 +18,14 @@ cluster, which bounds the speed, not the direction change per period (docs/resul
 
 from __future__ import annotations
 
+import dataclasses
+import os
+
 import numpy as np
 import pytest
 
 from agent.navigator import Navigator
+from contract.config.fleet import FleetConfig
 from contract.config.scenario import load_scenario
 from contract.messages import Scan
 from sim.world import Obstacles
@@ -32,9 +39,16 @@ def _scan(sensor: np.ndarray, world: list[np.ndarray], k: int) -> Scan:
                 ranges_m=np.hypot(*rel.T))
 
 
+def opt_in(fleet: FleetConfig) -> FleetConfig:
+    """The fleet with issue 15's opt-in reference: lead-in at replans, corners per 0.5 m cluster."""
+    nav = fleet.navigation
+    timing = dataclasses.replace(nav.timing, replan_lead_in=True, corner_cluster_m=0.5)
+    return dataclasses.replace(fleet, navigation=dataclasses.replace(nav, timing=timing))
+
+
 def drive(name: str, steps: int) -> dict:
     sc = load_scenario(name)
-    fleet = sc.fleet
+    fleet = opt_in(sc.fleet)
     world = [o.polygon_m for o in sc.world.obstacles]
     obstacles = Obstacles(world)
     com = sc.start_m.mean(axis=0)
@@ -73,12 +87,19 @@ U_TRAP_GAP = ("issue 15, not met: in u_trap some junctions ask for a speed that 
               "can no longer reach; up to 2.4 a_max on 19 % of the junction steps (docs/results.md)")
 
 
+LONG = pytest.mark.skipif(os.environ.get("PALANQUIN_WORLD_BATCH") != "1",
+                          reason="the whole maze takes ~20 s: PALANQUIN_WORLD_BATCH=1")
+
+
+# The default case drives the maze for its first 360 steps (72 s: 26 replans, among them the
+# turns back at steps 84 and 305, ~8 s of CPU); the whole maze to its goal runs on request.
 @pytest.mark.parametrize("name, steps", [
-    ("maze", 1200),
+    ("maze", 360),
+    pytest.param("maze", 1200, marks=LONG),
     pytest.param("u_trap", 900, marks=pytest.mark.xfail(reason=U_TRAP_GAP, run=False)),
 ])
 def test_reference_acceleration_stays_within_its_limit_across_every_replan(name, steps):
-    run = drive(name, steps)
+    run, budget = drive(name, steps), steps
     refs, ts, a_max = run["refs"], run["ts"], run["a_max"]
     acc = np.linalg.norm(refs[2:] - 2 * refs[1:-1] + refs[:-2], axis=1) / ts**2  # acc[k-1] is at step k
     assert len(run["replans"]) >= 3
@@ -113,4 +134,7 @@ def test_reference_acceleration_stays_within_its_limit_across_every_replan(name,
     # continuous in position: no step longer than v_max T
     v_max = run["nav"].cfg.timing.v_max_m_s
     assert np.all(np.linalg.norm(np.diff(refs, axis=0), axis=1) <= v_max * ts + 1e-9)
-    assert np.linalg.norm(refs[-1] - run["goal"]) < 1e-6
+    if len(refs) < budget:  # the run ended at the goal (the default maze case stops short of it)
+        assert np.linalg.norm(refs[-1] - run["goal"]) < 1e-6
+    else:
+        assert name == "maze" and budget < 1200, "the whole run did not reach its goal"

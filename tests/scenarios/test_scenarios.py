@@ -68,10 +68,8 @@ def test_narrow_passage_is_passed_shrunken_and_the_goal_reached_at_full_size(
     assert nominal_shape_error_m(result)[-1] < 0.05
 
 
-# IDMPC lags its reference (~0.1 m) and the timing slows it for that. Since replans brake into a
-# lead-in and corners are taken per cluster (issue 15) the goal is reached at 157 s (SDMPC; was
-# 123 s) and 215 s (IDMPC; was 193 s).
-@pytest.mark.parametrize("scheme, iterations, duration_s", [("sdmpc", None, 175.0), ("idmpc", 2, 230.0)])
+# IDMPC lags its reference (~0.1 m) and the timing slows it for that: it needs 193 s to the goal
+@pytest.mark.parametrize("scheme, iterations, duration_s", [("sdmpc", None, 140.0), ("idmpc", 2, 210.0)])
 def test_maze_enters_each_dead_end_at_most_once_and_reaches_the_goal(
     tmp_path, scheme, iterations, duration_s
 ):

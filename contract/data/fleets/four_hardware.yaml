@@ -23,3 +23,5 @@ navigation:
   timing:
     v_max_m_s: 0.2           # COM reference speed on the a-priori path
     a_max_m_s2: 0.05
+    corner_cluster_m: 0.0    # [m] per vertex (the a-priori path has no split corners)
+    replan_lead_in: false    # an a-priori path is never replanned
