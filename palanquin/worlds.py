@@ -183,8 +183,8 @@ def _draw(rng, seed, fleet, tight, nominal, length, half, n_features) -> World |
     return World(seed, kinds, tuple(obstacles), bounds, start, goal, path)
 
 
-def write_worlds(seeds: list[int], out: Path, fleet_name: str = "five_maze", *, duration_s: float = 90.0,
-                 beams: int = 180) -> list[Path]:
+def write_worlds(seeds: list[int], out: Path, fleet_name: str = "five_maze_lead_in", *,
+                 duration_s: float = 90.0, beams: int = 180) -> list[Path]:
     """Write one scenario file per seed into ``out``; return their paths."""
     fleet_path = resolve(fleet_name, "fleets")
     fleet = load_fleet(fleet_path)

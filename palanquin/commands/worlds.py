@@ -10,7 +10,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("worlds", help="write seeded random fair navigation worlds as scenario files")
     p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
     p.add_argument("--count", type=int, default=1, help="how many worlds, seeds seed .. seed+count-1")
-    p.add_argument("--fleet", default="five_maze", help="built-in fleet name or fleet YAML (navigation)")
+    p.add_argument("--fleet", default="five_maze_lead_in",
+                   help="built-in fleet name or fleet YAML with navigation (default: five_maze with "
+                   "issue 15's opt-in replan lead-in and corner clusters)")
     p.add_argument("--duration", type=float, default=90.0, help="duration_s of each scenario [s]")
     p.add_argument("--out", type=Path, default=Path("worlds"), help="directory for world_<seed>.yaml")
     p.set_defaults(func=main)
