@@ -27,6 +27,9 @@ OUT = Path(__file__).resolve().parents[2] / "runs" / "rehearsal-test"
 @pytest.fixture(scope="module")
 def run() -> dict:
     reason = preflight()
+    if reason is None and Path("/tmp") in OUT.parents:
+        reason = (f"this checkout ({OUT.parents[1]}) and its virtual environment are under /tmp, which the "
+                  "systemd namespace replaces with its own; clone it elsewhere to run the rehearsal")
     if reason is not None:
         pytest.skip(f"the rehearsal cannot run here: {reason}")
     return rehearse(OUT)

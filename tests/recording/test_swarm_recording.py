@@ -244,7 +244,10 @@ def test_derived_channels_are_valid_against_their_schemas_and_agree_with_the_raw
     assert seen["/palanquin/poses"] == seen["/palanquin/robots"] == seen["/tf"] == len(frames) == STEPS
     assert seen["/palanquin/plans"] == n * STEPS
     assert seen["/palanquin/plate"] == seen["/palanquin/contacts"] == STEPS
-    assert seen["/palanquin/reference"] == seen["/palanquin/formation"] == STEPS
+    # With navigation.reference_ahead the navigator also sends Reference(STEPS) after its last command.
+    refs = sum(len(v) for k, v in recorded["heard"].items() if keys.parse(k).kind == "reference")
+    assert refs == STEPS + int(fleet.navigation.reference_ahead)
+    assert seen["/palanquin/reference"] == seen["/palanquin/formation"] == refs
     assert seen["/palanquin/telemetry"] == n * STEPS and seen["/palanquin/path"] >= 1
     assert not bad_colours and not bad_quaternions  # Foxglove's defaults would be invisible
 
@@ -306,10 +309,8 @@ def test_replay_into_fresh_agents_reproduces_the_recorded_plans(recorded, tmp_pa
     assert c["missing"] == 0 and c["extra"] == 0
     assert c["max_abs_diff"] <= 1e-9
     # Only what the simulator sent was replayed: the plans compared are the fresh agents' own.
-    decoder = Decoder.for_fleet(fleet)
     from_sim = [d for k, v in recorded["heard"].items() for d in v
-                if keys.parse(k).kind in ("pose", "plate", "laser", "scan")
-                or (keys.parse(k).kind == "path" and decoder.decode(d).msg.robot == -1)]
+                if keys.parse(k).kind in ("pose", "plate", "laser", "scan", "mission")]
     assert figures["published"] == len(from_sim)
 
 
