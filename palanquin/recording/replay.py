@@ -207,6 +207,7 @@ def replay(bus: Bus, fleet: FleetConfig, messages: Sequence[RawMessage], *, lock
     alive = bus.watch_alive(keys.alive_all(fleet.name))
     held = [bus.declare_token(t) for t in tokens]
     got_cmd: dict[int, set[int]] = {}
+    got_plan: dict[int, set[int]] = {}
     figures = {"published": 0, "steps": 0, "steps_timed_out": 0, "wall_time_s": 0.0}
 
     def collect() -> None:
@@ -217,6 +218,8 @@ def replay(bus: Bus, fleet: FleetConfig, messages: Sequence[RawMessage], *, lock
                     compare.add(r.key, r.msg)
         for sub in outputs:
             for r in sub.take():
+                if isinstance(r.msg, Plan):
+                    got_plan.setdefault(r.msg.k, set()).add(r.msg.robot)
                 if compare is not None:
                     compare.add(r.key, r.msg)
 
@@ -265,10 +268,13 @@ def replay(bus: Bus, fleet: FleetConfig, messages: Sequence[RawMessage], *, lock
             collect()
         if lockstep and live and last_k is not None and not waited:
             figures["steps_timed_out"] += int(not wait_commands(last_k))
-        # What the agents still send for the last step (their plans, in real time) is collected too.
-        end = bus.now_s() + (0.5 if not lockstep else 0.0)
-        while bus.now_s() < end:
+        # What the agents still send for the last step is collected too: a plan may arrive after its
+        # command (another publisher), so for half a second, or until every live robot's plan of the
+        # last step is in (SDMPC in lockstep: the usual case, which then costs no wait).
+        end = bus.now_s() + 0.5
+        while bus.now_s() < end and not (last_k is not None and set(live) <= got_plan.get(last_k, set())):
             bus.wait([cmds, *outputs], end)
+            collect()
         collect()
     finally:
         for t in held:
