@@ -96,6 +96,16 @@ class Navigator:
         """Plans that found no path (each step the blocked path could not be replaced)."""
         return 0 if self.replanner is None else self.replanner.failures
 
+    def _follow_new_path(self, start_m: np.ndarray, polygons: list) -> bool:
+        """Plan from ``start_m`` and, if a path is found, let the timer follow it from its start."""
+        new, clearance = self.replanner.candidate(start_m, polygons)
+        self.no_path = new is None
+        if new is None:
+            return False
+        self.replanner.accept(new, clearance)
+        self.timer.set_path(new)
+        return True
+
     def _replan(self, com_m: np.ndarray, polygons: list) -> bool:
         """Plan the first path, or replace a blocked one (True: the timer follows a new path).
 
@@ -110,24 +120,11 @@ class Navigator:
         if not timer.config.replan_lead_in:
             # Off (the default): a new path starts where the reference is (not at the measured
             # COM), and the reference continues from its own position at its speed, without a step.
-            start = timer.position_m if rp.path is not None else com_m
             if rp.path is not None and not rp.blocked(timer.remaining_path(), polygons):
                 return False
-            new, clearance = rp.candidate(start, polygons)
-            self.no_path = new is None
-            if new is None:
-                return False
-            rp.accept(new, clearance)
-            timer.set_path(new)
-            return True
+            return self._follow_new_path(timer.position_m if rp.path is not None else com_m, polygons)
         if rp.path is None:  # the first path starts at the measured COM, the reference at rest
-            new, clearance = rp.candidate(com_m, polygons)
-            self.no_path = new is None
-            if new is None:
-                return False
-            rp.accept(new, clearance)
-            timer.set_path(new)
-            return True
+            return self._follow_new_path(com_m, polygons)
         if not rp.blocked(timer.remaining_path(after_junction=True), polygons):
             return False
         free = free_arc_length(timer.path, timer.sigma_m, polygons, rp.path_clearance_m,
