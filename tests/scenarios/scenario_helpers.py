@@ -10,6 +10,11 @@ navigator's own bookkeeping.
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing
+import os
+from collections.abc import Hashable, Iterator, Mapping
+from concurrent.futures import Future, ProcessPoolExecutor
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +46,30 @@ def run_scenario(name: str, scheme: str, tmp_path: Path, iterations: int | None 
     fleet = scenario.fleet.with_scheme(scheme, iterations if scheme == "idmpc" else None)
     result = run(dataclasses.replace(scenario, fleet=fleet))
     return summarize(result), result
+
+
+@contextmanager
+def runs_in_parallel(cases: Mapping[Hashable, tuple], tmp_path: Path) -> Iterator[dict[Hashable, Future]]:
+    """Start every case's :func:`run_scenario` at once, on a pool of one process per core.
+
+    ``cases`` maps a key to ``(name, scheme, iterations, overrides)``; the returned dict maps it
+    to a future of ``(summary, result)``. An in-process run is deterministic and single-threaded,
+    so the pool changes nothing but the wall time: pytest itself uses one core, and these runs
+    are the suite's longest. Processes are spawned (not forked): the pytest process may hold
+    Zenoh's threads from earlier tests.
+    """
+    workers = max(1, min(len(cases), os.cpu_count() or 1))
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {}
+        for key, (name, scheme, iterations, overrides) in cases.items():
+            where = tmp_path / "-".join(str(part) for part in (key if isinstance(key, tuple) else (key,)))
+            where.mkdir(parents=True)
+            futures[key] = pool.submit(run_scenario, name, scheme, where, iterations, **overrides)
+        try:
+            yield futures
+        finally:
+            for future in futures.values():
+                future.cancel()
 
 
 def com_m(result: RunResult) -> np.ndarray:

@@ -5,6 +5,9 @@ mapping robot's navigator, every message through the wire codec. For the suite's
 the plate runs use a 0.01 s physics step (it divides the 0.02 s velocity loop) and some runs a
 shorter duration; the full built-in scenarios run with ``palanquin run`` (docs/results.md).
 The assertions are measured from the simulator's ground truth (positions, plate, contacts).
+
+The runs are the suite's longest; the module starts every selected one at once on a pool of
+one process per core (``runs``) and each test waits for its own.
 """
 
 from __future__ import annotations
@@ -21,19 +24,45 @@ from tests.scenarios.scenario_helpers import (
     in_box,
     measured_scale,
     nominal_shape_error_m,
-    run_scenario,
+    runs_in_parallel,
 )
 
 COARSE = {"physics": {"dt_s": 0.01}}
+# scenario -> the overrides of its test copy (besides the duration)
+OVERRIDES = {"plate_transport": COARSE, "narrow_passage": COARSE, "maze": {}, "hardware_experiment": {}}
+
+
+@pytest.fixture(scope="module")
+def runs(request, tmp_path_factory):
+    """(scenario, scheme) -> future of (summary, result), for the tests selected in this module,
+    longest first (the duration times IDMPC's iterations) so the pool finishes soonest."""
+    cases = {}
+    for item in request.session.items:
+        if item.module is request.module and hasattr(item, "callspec"):
+            p = item.callspec.params
+            name = item.function.scenario
+            cases[(name, p["scheme"])] = (name, p["scheme"], p["iterations"],
+                                          {"duration_s": p["duration_s"], **OVERRIDES[name]})
+    order = sorted(cases, key=lambda k: -cases[k][3]["duration_s"] * (cases[k][2] or 1))
+    with runs_in_parallel({k: cases[k] for k in order}, tmp_path_factory.mktemp("scenarios")) as futures:
+        yield futures
+
+
+def scenario(name: str):
+    """Mark a test function as checking the built-in scenario ``name`` (for ``runs``)."""
+    def mark(fn):
+        fn.scenario = name
+        return fn
+    return mark
 
 
 # durations: the time to the goal at full settings (docs/results.md) and 15 s or more to settle
 @pytest.mark.parametrize("scheme, iterations, duration_s", [("sdmpc", None, 105.0), ("idmpc", 2, 115.0)])
+@scenario("plate_transport")
 def test_plate_transport_delivers_the_plate_through_the_upper_passage_without_slip_or_collision(
-    tmp_path, scheme, iterations, duration_s
+    runs, scheme, iterations, duration_s
 ):
-    summary, result = run_scenario("plate_transport", scheme, tmp_path, iterations, duration_s=duration_s,
-                                   **COARSE)
+    summary, result = runs[("plate_transport", scheme)].result()
     plate = summary["plate"]
     assert plate["delivered"] and not plate["dropped"]
     assert plate["goal_error_m"] < 0.05
@@ -49,11 +78,11 @@ def test_plate_transport_delivers_the_plate_through_the_upper_passage_without_sl
 
 
 @pytest.mark.parametrize("scheme, iterations, duration_s", [("sdmpc", None, 62.0), ("idmpc", 2, 75.0)])
+@scenario("narrow_passage")
 def test_narrow_passage_is_passed_shrunken_and_the_goal_reached_at_full_size(
-    tmp_path, scheme, iterations, duration_s
+    runs, scheme, iterations, duration_s
 ):
-    summary, result = run_scenario("narrow_passage", scheme, tmp_path, iterations, duration_s=duration_s,
-                                   **COARSE)
+    summary, result = runs[("narrow_passage", scheme)].result()
     assert summary["collisions"]["total"] == 0
     assert summary["plate"]["delivered"] and not summary["plate"]["dropped"]
     assert summary["min_formation_scale"] < 1.0 and result.scales[-1] == 1.0
@@ -70,10 +99,11 @@ def test_narrow_passage_is_passed_shrunken_and_the_goal_reached_at_full_size(
 
 # IDMPC lags its reference (~0.1 m) and the timing slows it for that: it needs 193 s to the goal
 @pytest.mark.parametrize("scheme, iterations, duration_s", [("sdmpc", None, 140.0), ("idmpc", 2, 210.0)])
+@scenario("maze")
 def test_maze_enters_each_dead_end_at_most_once_and_reaches_the_goal(
-    tmp_path, scheme, iterations, duration_s
+    runs, scheme, iterations, duration_s
 ):
-    summary, result = run_scenario("maze", scheme, tmp_path, iterations, duration_s=duration_s)
+    summary, result = runs[("maze", scheme)].result()
     assert summary["collisions"]["total"] == 0
     com = com_m(result)
     assert np.linalg.norm(com[-1] - [14.0, 0.0]) < 0.05
@@ -107,10 +137,11 @@ def test_maze_enters_each_dead_end_at_most_once_and_reaches_the_goal(
 
 
 @pytest.mark.parametrize("scheme, iterations, duration_s", [("idmpc", 1, 115.0), ("sdmpc", None, 85.0)])
+@scenario("hardware_experiment")
 def test_hardware_experiment_takes_up_the_formation_shrinks_in_the_passage_and_arrives_full_size(
-    tmp_path, scheme, iterations, duration_s
+    runs, scheme, iterations, duration_s
 ):
-    summary, result = run_scenario("hardware_experiment", scheme, tmp_path, iterations, duration_s=duration_s)
+    summary, result = runs[("hardware_experiment", scheme)].result()
     assert summary["collisions"]["total"] == 0
     assert summary["replans"] == 0 and not result.maps  # the path is given a priori: no mapping
     com, shape, size = com_m(result), nominal_shape_error_m(result), measured_scale(result)
