@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import socket
-import threading
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import pytest
 
@@ -16,19 +14,7 @@ from contract.zenoh_bus import ZenohBus
 FLEET = "drv"
 N_ROBOTS = 2
 HORIZON = 5
-_POLL = threading.Event()
 
-
-def wait_for(cond: Callable[[], object], timeout_s: float = 10.0, what: str = "condition") -> object:
-    """Poll ``cond`` until it is truthy; fail after ``timeout_s`` (a deadline, not a timing check)."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = cond()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        _POLL.wait(0.005)  # the wait's polling interval (never set)
 
 
 def free_port() -> int:

@@ -13,7 +13,8 @@ from contract.config.network import NetworkConfig
 from contract.messages import Command, CommandMode
 from contract.zenoh_bus import ZenohBus
 from sim.rest import FirstOrderRobot, RestEmulation
-from tests.driver.conftest import decoder, free_port, wait_for
+from tests.driver.conftest import decoder, free_port
+from tests.waiting import wait_for
 
 FLEET_FILE = """
 fleet: drv

@@ -15,7 +15,7 @@ from contract.messages import Command, CommandMode
 from robotino_driver.rest import RobotinoRest
 from sim.rest import WATCHDOG_S, FirstOrderRobot, OmniGeometry, RestEmulation, SimulatedRobotLink
 from sim.simulator import Simulator
-from tests.driver.conftest import wait_for
+from tests.waiting import wait_for
 
 
 def test_first_order_response_and_straight_line_pose_match_the_analytic_solution():

@@ -7,7 +7,8 @@ import pytest
 
 from robotino_driver.rest import NOT_FITTED, RobotinoRest
 from sim.rest import FirstOrderRobot, RestEmulation
-from tests.driver.conftest import free_port, wait_for
+from tests.driver.conftest import free_port
+from tests.waiting import wait_for
 
 
 class EightSensorRobot(FirstOrderRobot):

@@ -22,7 +22,8 @@ from contract.messages import Bumper, Command, CommandMode, Odometry, PoseFrame,
 from robotino_driver.driver import world_to_robot
 from robotino_driver.service import DriverService, laser_key, release_key, status_key
 from sim.rest import WATCHDOG_S, FirstOrderRobot, RestEmulation
-from tests.driver.conftest import FLEET, N_ROBOTS, free_port, wait_for
+from tests.driver.conftest import FLEET, N_ROBOTS, free_port
+from tests.waiting import wait_for
 
 RID, INDEX = "r1", 0
 CFG = DriverConfig()

@@ -41,20 +41,12 @@ from palanquin.commands.operator import collect_status, current_mode
 from palanquin.swarm import free_port, tcp_accepts
 from robotino_driver.service import DriverService
 from sim.rest import FirstOrderRobot, RestEmulation
+from tests.waiting import wait_for
 
 FLEET_FILE = builtin_dir("fleets") / "four_rectangle.yaml"
 FLEET = load_fleet(FLEET_FILE)
 GOAL = np.array([1.5, 0.5])
-_TICK = threading.Event()
 
-
-def wait_for(cond: Callable[[], object], timeout_s: float, what: str) -> object:
-    deadline = time.monotonic() + timeout_s
-    while not (value := cond()):
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        _TICK.wait(0.02)
-    return value
 
 
 class Lab:

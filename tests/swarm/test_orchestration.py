@@ -8,8 +8,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -17,22 +15,12 @@ import pytest
 
 from contract.messages import Telemetry
 from palanquin.swarm import StepObserver, SwarmError, TelemetryLog, run_swarm
+from tests.waiting import wait_for
 
 STANDIN = (sys.executable, str(Path(__file__).with_name("standin.py")))
 SCENARIO = "formation_acquisition"  # four robots r1..r4
 IDS = ("r1", "r2", "r3", "r4")
 CHILDREN = ("sim", *(f"agent-{r}" for r in IDS))
-_TICK = threading.Event()
-
-
-def wait_for(cond, timeout_s: float, what: str):
-    deadline = time.monotonic() + timeout_s
-    while not (value := cond()):
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        _TICK.wait(0.02)
-    return value
-
 
 def is_running(pid: int) -> bool:
     """The process exists and is not a zombie (a zombie is dead, only not yet collected)."""

@@ -10,7 +10,6 @@ from __future__ import annotations
 import csv
 import json
 import threading
-import time
 from collections import defaultdict
 
 import numpy as np
@@ -22,18 +21,10 @@ from contract.messages import Command, Plan
 from contract.wire import Decoder, Envelope
 from palanquin.runner import run
 from palanquin.swarm import free_port, run_swarm, tcp_accepts
+from tests.waiting import wait_for
 
 SCENARIO = "formation_acquisition"
 DURATION_S = 6.0  # 30 steps at T_s = 0.2 s: enough to see every message type every step
-_TICK = threading.Event()
-
-def wait_for(cond, timeout_s: float, what: str):
-    deadline = time.monotonic() + timeout_s
-    while not (value := cond()):
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        _TICK.wait(0.02)
-    return value
 
 
 @pytest.fixture(scope="module")
