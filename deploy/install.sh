@@ -16,7 +16,8 @@
 #
 # Options:
 #   --prefix DIR      install into the tree DIR instead of / (testing, images): no user is created,
-#                     no systemctl is run; paths inside the units stay /opt/palanquin, /etc/palanquin
+#                     no systemctl is run; paths inside the units and the virtual environment's
+#                     scripts stay /opt/palanquin, /etc/palanquin (the tree runs mounted there)
 #   --dry-run         print what would be done and change nothing
 #   --robot ID        this machine is robot ID (default: the host name, if the fleet file has it)
 #   --source DIR      the checkout to install (default: the one this script is in)
@@ -142,6 +143,15 @@ else
     if [ "$DRY_RUN" = 0 ]; then echo "$HASH" > "$OPT/source.sha256"; fi
     changed "installed" "palanquin from $SOURCE into $VENV"
   fi
+fi
+# A staging tree is run at /opt/palanquin (an image, a container, the lab rehearsal): the scripts
+# pip wrote name the interpreter by the staging path; name it by the path the units run.
+if [ "$STAGING" = 1 ] && [ "$DRY_RUN" = 0 ] && [ -d "$VENV/bin" ]; then
+  for f in "$VENV"/bin/*; do
+    if [ -f "$f" ] && [ ! -L "$f" ] && grep -q "$VENV" "$f" 2>/dev/null; then
+      sed -i "s|$VENV|/opt/palanquin/venv|g" "$f"
+    fi
+  done
 fi
 
 # 3. Units.

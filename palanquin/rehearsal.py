@@ -36,14 +36,17 @@ says what is missing.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
 import secrets
+import shlex
 import shutil
 import signal
 import subprocess
 import sys
+import sysconfig
 import textwrap
 import time
 from dataclasses import dataclass, field
@@ -55,14 +58,20 @@ log = logging.getLogger("palanquin.rehearse")
 
 REPO = Path(__file__).resolve().parents[1]
 SYSTEMD = Path("/lib/systemd/systemd")
+HOST_TMP = Path("/tmp")
 SUBNET = "10.77.0"
 CAM_IP, WORLD_IP, OP_IP = f"{SUBNET}.2", f"{SUBNET}.3", f"{SUBNET}.4"
 ROUTER_PORT = 7447
 REST_PORT = 80
-DEFAULT_SCENARIO = "formation_acquisition"
+FLEET_NAME = "lab"  # the fleet name of deploy/fleet.example.yaml, which router-secure.json5's rules name
+DEFAULT_SCENARIO = "plate_hold"  # five robots carry a plate, held by friction only, to its setpoint
 DEFAULT_SCHEME = "idmpc"  # a velocity command: what the REST API takes (tests/inloop explains why)
 DEFAULT_DURATION_S = 150.0  # the world's longest run; it ends once the formation has arrived
 ARRIVED_M = 0.03  # arrived: COM within 3 cm of the goal and every robot within 3 cm of its place
+SERVICE_USER = "palanquin"  # the units' User= (deploy/*.service), made in the namespace as install.sh does
+# TLS identities of the secure variant: one certificate per machine (docs/deploy.md, section 9); the
+# world stands in for the camera's cable, so it gets one too (and one rule: rehearsal_acl)
+WORLD_USER = "world"
 
 
 def robot_ip(i: int) -> str:
@@ -73,15 +82,21 @@ def api_ip(i: int) -> str:
     return f"{SUBNET}.{101 + i}"
 
 
+def under(path: Path, root: Path) -> bool:
+    return path == root or root in path.parents
+
+
 def preflight() -> str | None:
     """Why this machine cannot run the rehearsal, or None."""
     if os.geteuid() != 0:
         return "needs root (network namespaces, a live systemd)"
-    for tool in ("ip", "unshare", "nsenter", "mount"):
+    for tool in ("ip", "unshare", "nsenter", "mount", "useradd", "openssl"):
         if shutil.which(tool) is None:
-            return f"'{tool}' is not installed (iproute2 / util-linux)"
+            return f"'{tool}' is not installed (iproute2 / util-linux / passwd / openssl)"
     if not SYSTEMD.exists():
         return f"no systemd at {SYSTEMD} (apt-get install systemd)"
+    if sys.prefix == sys.base_prefix:
+        return "not run from a virtual environment (the installed prefix borrows its packages)"
     probe = f"pqprobe{secrets.token_hex(2)}"
     if subprocess.run(["ip", "netns", "add", probe], capture_output=True).returncode != 0:
         return "the kernel or this container does not allow network namespaces ('ip netns add' failed)"
@@ -93,16 +108,107 @@ def _run(*argv: str, check: bool = True, **kw) -> subprocess.CompletedProcess:
     return subprocess.run(list(argv), check=check, capture_output=True, text=True, **kw)
 
 
+def _checked(res: subprocess.CompletedProcess, what: str, log_file: Path) -> None:
+    with log_file.open("a") as fh:
+        fh.write(res.stdout + res.stderr)
+    if res.returncode != 0:
+        raise RuntimeError(f"{what} failed (exit {res.returncode}); see {log_file}")
+
+
+# -- the secure variant's material: a lab CA, one certificate per machine, one user per service ---------
+def make_certificates(d: Path, machines: list[str], router_ip: str) -> None:
+    """A throw-away lab CA and one certificate per machine in ``d`` (EC P-256: fast to make); the
+    router's names its address."""
+    d.mkdir(parents=True, exist_ok=True)
+    ec = ("-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes")
+
+    def openssl(*args: str) -> None:
+        _run("openssl", *args, cwd=d)
+
+    openssl("req", "-x509", *ec, "-days", "2", "-subj", "/CN=palanquin rehearsal CA", "-keyout", "ca.key",
+            "-out", "ca.pem")
+    for name in machines:
+        san = f"IP:{router_ip}" if name == "router" else f"DNS:{name}"
+        openssl("req", *ec, "-subj", f"/CN={name}", "-keyout", f"{name}.key", "-out", f"{name}.csr")
+        (d / f"{name}.ext").write_text(f"subjectAltName={san}\n")
+        openssl("x509", "-req", "-in", f"{name}.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial",
+                "-days", "2", "-extfile", f"{name}.ext", "-out", f"{name}.pem")
+    (d / "ca.key").unlink()  # nobody in the lab needs the CA's key once the certificates exist
+
+
+def machine_of(user: str) -> str:
+    """The machine whose certificate a service presents (docs/deploy.md, section 9)."""
+    special = {"localization": "cam", "operator": "operator", WORLD_USER: WORLD_USER}
+    return special.get(user, user.split("-")[0])
+
+
+def client_config(template: Path, user: str, password: str, machine: str, tls_dir: str,
+                  tx_queue_batches: int):
+    """deploy/zenoh/robot-client-secure.json5 for one service: the router's address, the machine's
+    certificate, the service's user and password (section 9 of docs/deploy.md), the services'
+    transmit queue (``network.tx_queue_batches``), shared memory off (see :meth:`Lab.install`)."""
+    import zenoh
+
+    cfg = zenoh.Config.from_file(str(template))
+    cfg.insert_json5("connect/endpoints", json.dumps([f"tls/{CAM_IP}:{ROUTER_PORT}"]))
+    for k, v in (("root_ca_certificate", "ca.pem"), ("connect_certificate", f"{machine}.pem"),
+                 ("connect_private_key", f"{machine}.key")):
+        cfg.insert_json5(f"transport/link/tls/{k}", json.dumps(f"{tls_dir}/{v}"))
+    cfg.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
+    cfg.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
+    _service_queues(cfg, tx_queue_batches)
+    return cfg
+
+
+def _service_queues(cfg, batches: int) -> None:
+    # The router carries the rendered camera's frames too (a real camera's go over its cable): the
+    # services' transmit queue and a longer wait before dropping, so a frame is not dropped in a
+    # queue. One host plays every machine: Zenoh would move big payloads into shared memory, which
+    # the units' private /dev/shm cannot open (machines of a real lab share none).
+    for prio in ("real_time", "interactive_high", "interactive_low", "data_high", "data", "data_low"):
+        cfg.insert_json5(f"transport/link/tx/queue/size/{prio}", json.dumps(batches))
+    cfg.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop", "50000")
+    cfg.insert_json5("transport/shared_memory/enabled", "false")
+
+
+def rehearsal_acl(cfg) -> None:
+    """router-secure.json5's policy plus the world host (the rehearsal's stand-in for the room):
+    it may publish what a room gives the lab, the overhead camera's frames (over a cable in a real
+    lab), the plate's ground truth and its own liveliness token; it observes like everyone."""
+    acl = json.loads(cfg.get_json("access_control"))
+
+    def clean(d: dict) -> dict:
+        return {k: v for k, v in d.items() if v is not None}
+
+    fleet = f"palanquin/{FLEET_NAME}"
+    rules = [clean(r) for r in acl["rules"]] + [{
+        "id": "world", "permission": "allow", "flows": ["ingress"],
+        "messages": ["put", "delete", "liveliness_token"],
+        "key_exprs": [f"{fleet}/camera/*/image", f"{fleet}/plate", f"{fleet}/alive/sim/*"]}]
+    subjects = [clean(s) for s in acl["subjects"]]
+    for s in subjects:
+        if s["id"] == "everyone":
+            s["usernames"] = [*s["usernames"], WORLD_USER]
+    subjects.append({"id": WORLD_USER, "cert_common_names": [WORLD_USER], "usernames": [WORLD_USER]})
+    policies = [clean(p) for p in acl["policies"]] + [{"rules": ["world"], "subjects": [WORLD_USER]}]
+    for k, v in (("rules", rules), ("subjects", subjects), ("policies", policies)):
+        cfg.insert_json5(f"access_control/{k}", json.dumps(v))
+
+
 @dataclass
 class Lab:
     """The namespaces, the installed tree and the live systemd of one rehearsal."""
 
     out: Path
     robots: list[str]
+    secure: bool = False
     tag: str = field(default_factory=lambda: secrets.token_hex(2))
     systemd_pid: int | None = None
     unshare: subprocess.Popen | None = None
     netns: list[str] = field(default_factory=list)
+    passwords: dict[str, str] = field(default_factory=dict)
+    pip: subprocess.Popen | None = None
+    pip_log: object = None
 
     def ns(self, machine: str) -> str:
         return f"pq{self.tag}-{machine}"
@@ -114,6 +220,17 @@ class Lab:
              "op": [OP_IP]}
         m.update({rid: [robot_ip(i)] for i, rid in enumerate(self.robots)})
         return m
+
+    @property
+    def users(self) -> list[str]:
+        """Every service's Zenoh user (deploy/zenoh/users.example.txt), and the world's."""
+        return ([f"{r}-{s}" for s in ("agent", "driver") for r in self.robots]
+                + ["localization", "operator", WORLD_USER])
+
+    @property
+    def workspace(self) -> Path:
+        """The boot's two directories (notes/systemd.md: outside /tmp, whatever the run directory)."""
+        return Path("/var/tmp") / f"palanquin-rehearse-{self.tag}"
 
     # -- the network -----------------------------------------------------------------------------
     def make_network(self) -> None:
@@ -138,18 +255,35 @@ class Lab:
             _run("ip", "-n", ns, "link", "set", "lo", "up")
 
     # -- the installed tree --------------------------------------------------------------------
-    def install(self, scenario_name: str, scheme: str) -> dict:
-        """install.sh --prefix into out/tree, and this lab's fleet file, env files, calibration."""
+    def install(self, scenario_name: str, scheme: str, pip_args: str) -> dict:
+        """``install.sh --prefix out/tree`` with its own virtual environment and the project
+        installed into it by pip; this lab's fleet file, env files, calibration, Zenoh files.
+
+        The third-party packages are hard links of this interpreter's (nothing to download, and
+        the same versions as the checkout's); pip then installs the project itself from the
+        checkout into the prefix (``--no-deps``; its build backend comes from the package index
+        or ``pip_args``, as on a lab machine). The units run ``/opt/palanquin/venv/bin/palanquin``
+        of that prefix, not the checkout."""
         tree = self.out / "tree"
-        res = _run("bash", str(REPO / "deploy" / "install.sh"), "--prefix", str(tree), "--skip-pip")
-        (self.out / "install.log").write_text(res.stdout + res.stderr)
+        logf = self.out / "install.log"
+        sh = REPO / "deploy" / "install.sh"
+        # 1. the tree, its units and configuration, an empty virtual environment
+        _checked(_run("bash", str(sh), "--prefix", str(tree), "--python", sys.executable, "--skip-pip",
+                      check=False), "install.sh --skip-pip", logf)
+        venv = tree / "opt" / "palanquin" / "venv"
+        site = Path(sysconfig.get_path("purelib", vars={"base": str(venv), "platbase": str(venv)}))
+        _link_dependencies(Path(sysconfig.get_path("purelib")), site)
         etc = tree / "etc" / "palanquin"
+        from contract.config.fleet import load_fleet
         from contract.config.loader import builtin_dir
         from contract.config.scenario import load_scenario
+        from palanquin.sim_service import rendered_localization, write_camera_calibration
 
         base = load_scenario(scenario_name)
+        batches = base.fleet.network.tx_queue_batches
         fleet_doc = {
             "extends": str(builtin_dir("fleets") / f"{Path(str(base.fleet.source)).stem}.yaml"),
+            "fleet": FLEET_NAME,
             "controller": {"scheme": scheme},
             "network": {"mode": "client", "listen": [], "connect": [f"tcp/{CAM_IP}:{ROUTER_PORT}"],
                         "multicast_scouting": False},
@@ -159,63 +293,105 @@ class Lab:
         }
         (etc / "fleet.yaml").write_text("# the rehearsal's fleet file (palanquin rehearse)\n"
                                         + yaml.safe_dump(fleet_doc, sort_keys=False))
-        import dataclasses
-
-        from contract.config.fleet import load_fleet
-        from palanquin.sim_service import rendered_localization, write_camera_calibration
-
+        # 2. install.sh again: the venv is there now; pip installs the project into it. It runs while
+        # the rest is made (it writes nothing of /etc/palanquin now: every file there exists);
+        # :meth:`installed` waits for it.
+        self.pip_log = logf.open("a")
+        self.pip = subprocess.Popen(
+            ["bash", str(sh), "--prefix", str(tree), "--python", sys.executable, "--pip-args",
+             f"--no-deps {pip_args}".strip()], stdout=self.pip_log, stderr=subprocess.STDOUT, text=True)
         # the scenario with this fleet file, as `palanquin sim --config` reads it on the world host
         scenario = dataclasses.replace(base, fleet=load_fleet(etc / "fleet.yaml"))
         write_camera_calibration(rendered_localization(scenario), etc / "calib")
-        (etc / "localization.env").write_text("CAMERA_SOURCE=zenoh\n")
-        # The router carries the rendered camera's frames too (a real camera's go over its cable):
-        # the deploy router with the services' transmit queue (network.tx_queue_batches batches,
-        # a longer wait before dropping), so a 1600 x 1600 frame is not dropped in its queue.
         import zenoh
 
-        rcfg = zenoh.Config.from_file(str(etc / "zenoh" / "router.json5"))
-        for prio in ("real_time", "interactive_high", "interactive_low", "data_high", "data", "data_low"):
-            batches = scenario.fleet.network.tx_queue_batches
-            rcfg.insert_json5(f"transport/link/tx/queue/size/{prio}", json.dumps(batches))
-        rcfg.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop", "50000")
-        # One host plays every machine: Zenoh would move big payloads into shared memory, which the
-        # units' private /dev/shm cannot open (machines of a real lab share none). Off on the router
-        # means off on every link, since every service is its client.
-        rcfg.insert_json5("transport/shared_memory/enabled", "false")
-        (etc / "zenoh" / "rehearsal-router.json5").write_text(str(rcfg))
-        (etc / "router.env").write_text("ROUTER_CONFIG=/etc/palanquin/zenoh/rehearsal-router.json5\n")
+        zdir = etc / "zenoh"
+        env = {"localization": ["CAMERA_SOURCE=zenoh"], "router": []}
+        if not self.secure:
+            rcfg = zenoh.Config.from_file(str(zdir / "router.json5"))
+            _service_queues(rcfg, batches)
+            (zdir / "rehearsal-router.json5").write_text(str(rcfg))
+            env["router"].append("ROUTER_CONFIG=/etc/palanquin/zenoh/rehearsal-router.json5")
+        else:
+            # docs/deploy.md section 9, step by step: certificates, passwords, the router's file,
+            # one client file per service, the env files that hand them to the units
+            # (on "a laptop": the run directory's ca/; each machine gets ca.pem, its .pem and .key)
+            machines = ["router", *self.robots, "cam", "operator", WORLD_USER]
+            make_certificates(self.out / "ca", machines, CAM_IP)
+            (etc / "tls").mkdir()
+            for f in ["ca.pem"] + [f"{m}.{x}" for m in machines for x in ("pem", "key")]:
+                shutil.copy(self.out / "ca" / f, etc / "tls" / f)
+            self.passwords = {u: secrets.token_urlsafe(12) for u in self.users}
+            (zdir / "users.txt").write_text("".join(f"{u}:{p}\n" for u, p in self.passwords.items()))
+            rcfg = zenoh.Config.from_file(str(zdir / "router-secure.json5"))
+            _service_queues(rcfg, batches)
+            rehearsal_acl(rcfg)
+            (zdir / "rehearsal-router-secure.json5").write_text(str(rcfg))
+            env["router"].append("ROUTER_CONFIG=/etc/palanquin/zenoh/rehearsal-router-secure.json5")
+            for user, pw in self.passwords.items():
+                cfg = client_config(zdir / "robot-client-secure.json5", user, pw, machine_of(user),
+                                    "/etc/palanquin/tls", batches)
+                (zdir / f"{user}.json5").write_text(str(cfg))
+            for rid in self.robots:
+                env[rid] = [f"PALANQUIN_ARGS=--zenoh-config /etc/palanquin/zenoh/{rid}-agent.json5",
+                            f"PALANQUIN_DRIVER_ARGS=--zenoh-config /etc/palanquin/zenoh/{rid}-driver.json5"]
+            env["localization"].append(
+                "PALANQUIN_ARGS=--zenoh-config /etc/palanquin/zenoh/localization.json5")
+        for name, lines in env.items():
+            if lines:
+                (etc / f"{name}.env").write_text("".join(f"{x}\n" for x in lines))
+        if self.secure:  # keys and passwords: root and the palanquin group only (chgrp at the boot)
+            secret = [*(etc / "tls").glob("*.key"), zdir / "users.txt"]
+            for f in secret + [zdir / f"{u}.json5" for u in self.users]:
+                f.chmod(0o640)
         return {"scenario": scenario, "fleet_file": etc / "fleet.yaml", "tree": tree}
 
     # -- the live systemd ----------------------------------------------------------------------
+    def installed(self) -> None:
+        """Wait for install.sh's pip step (started by :meth:`install`); RuntimeError if it failed."""
+        if self.pip is None:
+            return
+        rc = self.pip.wait(timeout=600)
+        self.pip_log.close()
+        self.pip = None
+        if rc != 0:
+            raise RuntimeError(f"install.sh (pip) failed (exit {rc}); see {self.out / 'install.log'}")
+
     def units(self, scenario, duration_s: float) -> Path:
         """The installed units plus one drop-in each, and the world's unit, in out/units."""
         units = self.out / "units"
         units.mkdir(parents=True, exist_ok=True)
         for f in (self.out / "tree" / "etc" / "systemd" / "system").glob("*.service"):
             shutil.copy(f, units / f.name)
-        pyprefix = sys.base_prefix
         placement = {"palanquin-router.service": "cam", "palanquin-localization.service": "cam"}
         for rid in self.robots:
             placement[f"palanquin-agent@{rid}.service"] = rid
             placement[f"palanquin-driver@{rid}.service"] = rid
+        interpreter = Path(sys.base_prefix)
+        hidden = next((h for h in (Path("/root"), Path("/home"), Path("/run/user")) if under(interpreter, h)),
+                      None)
         for unit, machine in placement.items():
             d = units / f"{unit}.d"
             d.mkdir(exist_ok=True)
-            (d / "rehearsal.conf").write_text(textwrap.dedent(f"""\
+            text = textwrap.dedent(f"""\
                 # palanquin rehearse: this unit runs on machine {machine} (its network namespace).
-                # The rehearsal reuses the checkout's virtual environment (bound at
-                # /opt/palanquin/venv), whose interpreter lives under {pyprefix}: run as root (no
-                # palanquin user on this host) and see that prefix through ProtectHome.
+                # Everything else is the installed unit: User={SERVICE_USER}, the installed prefix.
                 [Service]
                 NetworkNamespacePath=/run/netns/{self.ns(machine)}
-                User=root
-                Group=root
-                ProtectHome=tmpfs
-                BindReadOnlyPaths={pyprefix}
-                """))
+                """)
+            if hidden is not None:  # the venv's interpreter is this host's Python, under a home directory
+                text += textwrap.dedent(f"""\
+                    # The prefix's virtual environment runs this host's Python, {interpreter}, which
+                    # ProtectHome=yes would hide: an empty {hidden} with only that directory in it.
+                    ProtectHome=tmpfs
+                    BindReadOnlyPaths={interpreter}
+                    """)
+            (d / "rehearsal.conf").write_text(text)
         hosts = ",".join(api_ip(i) for i in range(len(self.robots)))
+        zenoh_arg = f"--zenoh-config /etc/palanquin/zenoh/{WORLD_USER}.json5 " if self.secure else ""
         (units / "palanquin-world.service").write_text(textwrap.dedent(f"""\
-            # The rehearsal's world host: physics, the robots' REST APIs, the rendered camera.
+            # The rehearsal's world host: physics, the robots' REST APIs, the rendered camera. It is
+            # the room, not a lab service: root, no hardening; it writes the world's run directory.
             [Unit]
             Description=palanquin rehearsal world (physics behind the Robotino REST APIs)
             [Service]
@@ -223,19 +399,30 @@ class Lab:
             NetworkNamespacePath=/run/netns/{self.ns('world')}
             Environment=PYTHONUNBUFFERED=1
             ExecStart=/opt/palanquin/venv/bin/palanquin sim --scenario {scenario.name} \\
-                --config /etc/palanquin/fleet.yaml --world --rest-hosts {hosts} --rest-port {REST_PORT} \\
-                --duration {duration_s:g} --start-timeout 180 --out {self.out / 'world'}
+                --config /etc/palanquin/fleet.yaml {zenoh_arg}--world --rest-hosts {hosts} \\
+                --rest-port {REST_PORT} --duration {duration_s:g} --start-timeout 180 \\
+                --out {self.out / 'world'}
             """))
         return units
 
-    def boot(self, units: Path) -> None:
-        """systemd as PID 1 of a new PID + mount namespace (notes/systemd.md), host untouched."""
-        w = self.out / "ns"
-        for d in ("keep", "empty", "etc-upper", "etc-work"):
-            (w / d).mkdir(parents=True, exist_ok=True)
-        venv = Path(sys.prefix)
-        script = w / "boot.sh"
-        script.write_text(textwrap.dedent(f"""\
+    def boot_script(self, units: Path) -> str:
+        """notes/systemd.md's boot recipe, plus this lab's file system: the host is never touched.
+
+        Host paths under /tmp this lab needs (the checkout, its venv, the run directory: CI may
+        clone anywhere) are held on the new /run while the private /tmp is mounted, bound back at
+        the same paths, and the hold is unmounted: systemd never sees the host's /tmp."""
+        w = self.workspace
+        ns = self.out / "ns"
+        need = sorted({p for p in (REPO, Path(sys.prefix).resolve(), self.out) if under(p, HOST_TMP)})
+        need = [p for p in need if not any(q != p and under(p, q) for q in need)]
+        q = shlex.quote
+        hold_in = "".join(f"mkdir -p {q(str(p))} && mount --rbind /run/pq-hold/"
+                          f"{q(str(p.relative_to(HOST_TMP)))} {q(str(p))}\n" for p in need)
+        hold = ("mkdir -p /run/pq-hold && mount --rbind /tmp /run/pq-hold  # the host's /tmp, held\n"
+                if need else "")
+        release = "umount -l /run/pq-hold && rmdir /run/pq-hold\n" if need else ""
+        tree = self.out / "tree"
+        return textwrap.dedent(f"""\
             set -e
             mount --rbind /run/netns {w}/keep          # network namespaces made BEFORE this
             mount -t tmpfs tmpfs /run
@@ -243,23 +430,33 @@ class Lab:
             mount --bind {w}/empty /usr/lib/tmpfiles.d  # no tmpfiles rules
             mount --bind {w}/empty /etc/tmpfiles.d
             mount --bind {w}/empty /usr/lib/sysusers.d
-            mount -t tmpfs tmpfs /tmp
+            """) + hold + "mount -t tmpfs tmpfs /tmp\n" + hold_in + release + textwrap.dedent(f"""\
             mount -t tmpfs tmpfs /var/tmp
             mount -t tmpfs tmpfs /var/lib
             mount -t tmpfs tmpfs /var/log
             # /etc: an overlay (writes land in the run directory); the installed configuration
-            mount -t overlay overlay -o lowerdir=/etc,upperdir={w}/etc-upper,workdir={w}/etc-work /etc
-            mkdir -p /etc/palanquin && mount --bind {self.out}/tree/etc/palanquin /etc/palanquin
+            mount -t overlay overlay -o lowerdir=/etc,upperdir={ns}/etc-upper,workdir={ns}/etc-work /etc
+            mkdir -p /etc/palanquin && mount --bind {tree}/etc/palanquin /etc/palanquin
             mount -t tmpfs tmpfs /opt
-            mkdir -p /opt/palanquin && mount --bind {self.out}/tree/opt/palanquin /opt/palanquin
-            mount --bind {venv} /opt/palanquin/venv
+            mkdir -p /opt/palanquin && mount --bind {tree}/opt/palanquin /opt/palanquin
+            # install.sh's first step on a lab machine (it skips it with --prefix): the service user
+            useradd --system --user-group --home-dir /var/lib/palanquin --no-create-home \\
+                --shell /usr/sbin/nologin --comment "palanquin services" {SERVICE_USER}
+            chgrp -R {SERVICE_USER} /etc/palanquin     # 0750 / 0640: readable by the services only
             mkdir -p /run/systemd/system && cp -r {units}/. /run/systemd/system/
             exec env container=other {SYSTEMD} --system --unit=basic.target --log-target=null
-            """))
-        (w / "log").mkdir(exist_ok=True)
+            """)
+
+    def boot(self, units: Path) -> None:
+        """systemd as PID 1 of a new PID + mount namespace (notes/systemd.md), host untouched."""
+        w, ns = self.workspace, self.out / "ns"
+        for d in (w / "keep", w / "empty", ns / "etc-upper", ns / "etc-work", ns / "log"):
+            d.mkdir(parents=True, exist_ok=True)
+        script = self.boot_script(units)
+        (ns / "boot.sh").write_text(script)  # for the record: it runs from the string, not this file
         self.unshare = subprocess.Popen(
             ["unshare", "--pid", "--fork", "--mount", "--mount-proc", "--propagation", "private",
-             "bash", str(script)], stdout=(w / "log" / "boot.out").open("w"), stderr=subprocess.STDOUT,
+             "bash", "-c", script], stdout=(ns / "log" / "boot.out").open("w"), stderr=subprocess.STDOUT,
             start_new_session=True)
         deadline = time.monotonic() + 30
         while self.systemd_pid is None:
@@ -271,7 +468,7 @@ class Lab:
                 except OSError:
                     pass
             if self.unshare.poll() is not None:
-                raise RuntimeError(f"the namespace's boot failed: {(w / 'log' / 'boot.out').read_text()}")
+                raise RuntimeError(f"the namespace's boot failed: {(ns / 'log' / 'boot.out').read_text()}")
             if time.monotonic() > deadline:
                 raise RuntimeError("systemd did not start in its namespace within 30 s")
             time.sleep(0.1)
@@ -297,7 +494,24 @@ class Lab:
             res = self.nsenter("journalctl", "-u", u, "--no-pager", "-o", "short-precise", check=False)
             (d / f"{u}.log").write_text(res.stdout + res.stderr)
 
+    def service_users(self, units: list[str]) -> dict[str, dict]:
+        """Who each running unit's main process is, and which interpreter it runs: from /proc."""
+        seen = {}
+        for u in units:
+            pid = self.systemctl("show", u, "-p", "MainPID", "--value", check=False).stdout.strip()
+            if pid in ("", "0"):
+                continue
+            status = self.nsenter("cat", f"/proc/{pid}/status", check=False).stdout
+            uid = next((line.split()[1] for line in status.splitlines() if line.startswith("Uid:")), None)
+            user = self.nsenter("id", "-nu", uid, check=False).stdout.strip() if uid is not None else None
+            cmd = self.nsenter("cat", f"/proc/{pid}/cmdline", check=False).stdout.split("\0")
+            seen[u] = {"uid": None if uid is None else int(uid), "user": user, "argv": cmd[:3]}
+        return seen
+
     def close(self) -> None:
+        if self.pip is not None:
+            self.pip.kill()
+            self.pip.wait()
         if self.systemd_pid is not None:
             try:
                 os.kill(self.systemd_pid, signal.SIGKILL)  # PID 1 of the namespace: all of it goes
@@ -310,37 +524,71 @@ class Lab:
                 os.killpg(self.unshare.pid, signal.SIGKILL)
         for ns in reversed(self.netns):
             _run("ip", "netns", "del", ns, check=False)
+        for d in ("keep", "empty"):
+            try:
+                (self.workspace / d).rmdir()
+            except OSError:
+                pass
+        try:
+            self.workspace.rmdir()
+        except OSError:
+            pass
+
+
+def _link_dependencies(src: Path, dst: Path) -> None:
+    """Hard-link (copy, across file systems) every installed distribution of ``src`` into the
+    site-packages ``dst``, except the project itself (its editable hook and metadata)."""
+    dst.mkdir(parents=True, exist_ok=True)
+    for entry in src.iterdir():
+        name = entry.name
+        if name.startswith("__editable__") or name == "__pycache__" or (
+                name.startswith("palanquin-") and name.endswith((".dist-info", ".egg-info"))):
+            continue
+        if (dst / name).exists():
+            continue
+        if subprocess.run(["cp", "-al", str(entry), str(dst)], capture_output=True).returncode != 0:
+            subprocess.run(["cp", "-a", str(entry), str(dst)], check=True, capture_output=True)
 
 
 def rehearse(out: Path, *, scenario_name: str = DEFAULT_SCENARIO, scheme: str = DEFAULT_SCHEME,
-             duration_s: float | None = None) -> dict:
-    """Run the rehearsal; returns (and writes) ``out/summary.json``. RuntimeError on setup failure."""
+             duration_s: float | None = None, secure: bool = False, pip_args: str = "") -> dict:
+    """Run the rehearsal; returns (and writes) ``out/summary.json``. RuntimeError on setup failure.
+
+    ``secure``: the secure set-up of docs/deploy.md section 9 (router-secure.json5, TLS
+    certificates made here, one user per service, the operator role) instead of router.json5,
+    and the access-control drills. ``pip_args``: extra pip arguments of install.sh (e.g. a
+    wheelhouse for the build backend on a machine without the package index)."""
     from contract.config.scenario import load_scenario
 
     out = out.resolve()
-    if out == Path("/tmp") or Path("/tmp") in out.parents:
-        raise ValueError(f"{out}: the run directory must not be under /tmp (the namespace has its own /tmp)")
     if out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True)
     base = load_scenario(scenario_name)
     duration_s = duration_s or DEFAULT_DURATION_S
-    lab = Lab(out, list(base.fleet.ids))
-    summary: dict = {"scenario": scenario_name, "scheme": scheme, "robots": lab.robots,
+    lab = Lab(out, list(base.fleet.ids), secure=secure)
+    summary: dict = {"scenario": scenario_name, "scheme": scheme, "secure": secure, "robots": lab.robots,
                      "machines": lab.machines, "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     all_units = ["palanquin-router.service", "palanquin-localization.service", "palanquin-world.service"]
     all_units += [f"palanquin-{s}@{r}.service" for r in lab.robots for s in ("driver", "agent")]
     try:
-        lab.make_network()
-        inst = lab.install(scenario_name, scheme)
-        units = lab.units(inst["scenario"], duration_s)
         t0 = time.monotonic()
+        inst = lab.install(scenario_name, scheme, pip_args)  # its pip step runs on meanwhile
+        lab.make_network()  # before the boot (notes/systemd.md)
+        units = lab.units(inst["scenario"], duration_s)
+        t1 = time.monotonic()
         lab.boot(units)
-        summary["boot_s"] = time.monotonic() - t0
+        summary["boot_s"] = time.monotonic() - t1
+        lab.installed()
+        summary["install_s"] = time.monotonic() - t0  # install.sh twice, the lab's files, the boot
+        tree = inst["tree"]
         state = {"systemd_pid": lab.systemd_pid, "fleet_file": str(inst["fleet_file"]), "out": str(out),
                  "robots": lab.robots, "ns": {m: lab.ns(m) for m in lab.machines},
                  "mission": [list(map(float, p)) for p in inst["scenario"].reference.mission_m],
-                 "duration_s": duration_s}
+                 "duration_s": duration_s, "secure": secure, "passwords": lab.passwords,
+                 "tls_dir": str(tree / "etc" / "palanquin" / "tls"),
+                 "client_template": str(tree / "etc" / "palanquin" / "zenoh" / "robot-client-secure.json5"),
+                 "tx_queue_batches": inst["scenario"].fleet.network.tx_queue_batches}
         (out / "state.json").write_text(json.dumps(state, indent=2))
         t_start_wall = time.time()
         # The camera PC first (clients need their router: the robots wait for it the same way,
@@ -362,6 +610,7 @@ def rehearse(out: Path, *, scenario_name: str = DEFAULT_SCENARIO, scheme: str = 
         for u in all_units:
             summary.setdefault("units", {})[u] = lab.systemctl(
                 "show", u, "-p", "ActiveState,Result,NRestarts,ExecMainStatus", check=False).stdout.split()
+        summary["processes"] = lab.service_users(all_units)
         lab.journals(all_units)
     finally:
         lab.close()
@@ -391,8 +640,13 @@ def stop_figures(posts: dict[str, list[list[float]]], t_stop: float, t_release: 
 
 # -- the operator's part, run inside the operator's namespace --------------------------------------
 def operate(state_file: Path) -> int:
-    """Measure and drive the rehearsal from the operator's machine; writes out/operate.json."""
+    """Measure and drive the rehearsal from the operator's machine; writes out/operate.json.
+
+    The operator's commands and the doctor are the installed ``palanquin`` of the prefix, run on
+    their machine (its network namespace) with the installed files (the namespace's /etc); this
+    process only watches (telemetry, pose frames) as the operator would with ``status --watch``."""
     import numpy as np
+    import zenoh
 
     from contract import keys
     from contract.config.fleet import load_fleet
@@ -404,24 +658,47 @@ def operate(state_file: Path) -> int:
     out = Path(st["out"])
     fleet = load_fleet(st["fleet_file"])
     pid = str(st["systemd_pid"])
+    secure = bool(st["secure"])
     figures: dict = {}
-    palanquin = [sys.executable, "-m", "palanquin.cli"]
-    fleet_args = ["--config", st["fleet_file"]]
+    installed = "/opt/palanquin/venv/bin/palanquin"
+    fleet_args = ["--config", "/etc/palanquin/fleet.yaml"]
+    as_operator = ["--zenoh-config", "/etc/palanquin/zenoh/operator.json5"] if secure else []
+
+    def on_argv(machine: str, *argv: str) -> list[str]:
+        """``argv`` on ``machine``: the systemd namespace's files, that machine's network."""
+        return ["nsenter", "-t", pid, "-m", "-p", "--", "ip", "netns", "exec", st["ns"][machine], *argv]
+
+    def on(machine: str, *argv: str) -> subprocess.CompletedProcess:
+        return _run(*on_argv(machine, *argv), check=False)
 
     def systemctl(*argv: str) -> subprocess.CompletedProcess:
         return _run("nsenter", "-t", pid, "-m", "-p", "systemctl", *argv, check=False)
 
     issued: dict[str, float] = {}  # verb -> when it was published, on this machine's monotonic clock
 
-    def operator(*verb: str) -> int:
-        res = _run(*palanquin, "operator", *fleet_args, *verb, check=False)
+    def operator(*verb: str, identity: list[str] = as_operator, timeout_s: float | None = None) -> int:
+        extra = [] if timeout_s is None else ["--timeout-s", f"{timeout_s:g}"]
+        res = on("op", installed, "operator", *fleet_args, *identity, *extra, *verb)
         log.info("operator %s: %s%s", " ".join(verb), res.stdout.strip(), res.stderr.strip())
         if "revision " in res.stdout:  # the revision is the operator's clock at publication [ns]
             rev = int(res.stdout.split("revision ")[1].split(",")[0])
             issued[verb[0]] = rev * 1e-9 - (time.time() - time.monotonic())
         return res.returncode
 
-    bus = ZenohBus.open(fleet.network, Decoder.for_fleet(fleet))
+    def session_as(user: str, machine: str):
+        """A Zenoh configuration of the secure set-up: ``machine``'s certificate, ``user``'s password."""
+        cfg = client_config(Path(st["client_template"]), user, st["passwords"][user], machine, st["tls_dir"],
+                            st["tx_queue_batches"])
+        cfg.insert_json5("connect/timeout_ms", "10000")
+        cfg.insert_json5("connect/exit_on_failure", "true")
+        return cfg
+
+    decoder = Decoder.for_fleet(fleet)
+    if secure:
+        bus = ZenohBus(zenoh.open(session_as("operator", "operator")), decoder, owns_session=True,
+                       queue_depth=fleet.network.queue_depth, hot_reliability=fleet.network.hot_reliability)
+    else:
+        bus = ZenohBus.open(fleet.network, decoder)
     tel = bus.subscribe(keys.robot(fleet.name, "*", "telemetry"), depth=4096)
     poses = bus.subscribe(keys.pose(fleet.name), latest_only=True)
     heard: list[tuple[float, float, Telemetry]] = []  # (wall, monotonic, telemetry)
@@ -440,6 +717,48 @@ def operate(state_file: Path) -> int:
             pump(min(end, time.monotonic() + 0.2))
         return cond()
 
+    def acl_sessions() -> dict:
+        """Robot r1's machine (its certificate) logs in as r2's agent (r2-agent's own password) and
+        publishes on r2's command key; then r2's machine does the same with the same user. The
+        operator hears everything the router forwards: the first must never arrive, the second
+        must. Each attempt ends with a probe (allowed to everyone) on the same session: once it
+        is heard, anything published before it on that session would have been heard too."""
+        victim = fleet.ids[1 % fleet.n]
+        key, mark = keys.cmd(fleet.name, victim), keys.probe_ping(fleet.name, "acl-drill")
+        got: list[bytes] = []
+        subs = [bus.session.declare_subscriber(k, lambda s: got.append(bytes(s.payload.to_bytes())))
+                for k in (key, mark)]
+        result = {"victim": victim}
+        try:
+            for name, machine in (("impostor", fleet.ids[0]), ("genuine", victim)):
+                tag = f"{name}-{secrets.token_hex(4)}".encode()
+                try:
+                    with zenoh.open(session_as(f"{victim}-agent", machine)) as s:
+                        result[f"{name}_session"] = True
+                        for _ in range(3):
+                            s.put(key, tag)
+                        s.put(mark, tag + b"/done")
+                        heard_mark = wait_until(lambda t=tag: t + b"/done" in got, 10.0)
+                except zenoh.ZError as exc:
+                    result[f"{name}_session"], heard_mark = str(exc), False
+                result[f"{name}_probe_heard"] = heard_mark
+                result[f"{name}_cmd_heard"] = got.count(tag)
+        finally:
+            for sub in subs:
+                sub.undeclare()
+        return result
+
+    def impostor_stop() -> subprocess.Popen:
+        """The operator's role: r1's certificate with the operator's password sends a stop (it must
+        not be confirmed, and nobody may stop). Runs on while the watchdog drill goes on."""
+        impostor = out / "impostor-r1-as-operator.json5"
+        impostor.write_text(str(client_config(
+            Path(st["client_template"]), "operator", st["passwords"]["operator"], fleet.ids[0],
+            "/etc/palanquin/tls", st["tx_queue_batches"])))
+        return subprocess.Popen(on_argv("op", installed, "operator", *fleet_args, "--zenoh-config",
+                                        str(impostor), "--timeout-s", "2", "stop"),
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
     try:
         n = fleet.n
         ok = wait_until(lambda: len({t.robot for _, _, t in heard}) == n, 180.0)
@@ -449,10 +768,11 @@ def operate(state_file: Path) -> int:
             for w, _, t in heard:
                 firsts.setdefault(t.robot, w)
             figures["start_to_first_step_s"] = max(firsts.values()) - st["t_start_wall"]
-        doctor = _run("ip", "netns", "exec", st["ns"][fleet.ids[0]], *palanquin, "doctor", *fleet_args,
-                      "--robot", fleet.ids[0], check=False)
-        (out / "doctor.txt").write_text(doctor.stdout + doctor.stderr)
-        figures["doctor_exit"] = doctor.returncode
+        r1 = fleet.ids[0]
+        as_r1 = ["--zenoh-config", f"/etc/palanquin/zenoh/{r1}-agent.json5"] if secure else []
+        # the doctor on r1 (it takes a few seconds: clock probes) while the mission goes out
+        doctor = subprocess.Popen(on_argv(r1, installed, "doctor", *fleet_args, *as_r1, "--robot", r1),
+                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         wp = out / "mission.yaml"
         wp.write_text(yaml.safe_dump({"waypoints": st["mission"]}))
         figures["mission_exit"] = operator("mission", "--file", str(wp))
@@ -468,6 +788,11 @@ def operate(state_file: Path) -> int:
         t_drill = time.monotonic()
         systemctl("kill", "-s", "SIGUSR1", f"palanquin-agent@{victim}.service")
         unit = f"palanquin-agent@{victim}.service"
+        if secure:  # the access-control drills while the watchdog does its work
+            acl: dict = {"t_impostor_stop_monotonic": time.monotonic()}
+            imp = impostor_stop()
+            acl.update(acl_sessions())
+
         def nrestarts() -> str:
             return systemctl("show", unit, "-p", "NRestarts", "--value").stdout.strip()
 
@@ -481,15 +806,21 @@ def operate(state_file: Path) -> int:
         if back:
             t_back = min(m for _, m, t in heard if t.robot == vi and m > t_drill + 0.5)
             figures["watchdog_recovery_s"] = t_back - t_drill
+        if secure:
+            said, _ = imp.communicate(timeout=60)
+            acl["impostor_stop_exit"], acl["impostor_stop_said"] = imp.returncode, said.strip()
+            figures["acl"] = acl
         pump(time.monotonic() + 1.0)
         # the latched stop and its release (times: when the operator published them)
         figures["stop_exit"] = operator("stop")
-        pump(time.monotonic() + 1.0)
-        figures["resume_while_stopped_exit"] = operator("resume")
+        figures["resume_while_stopped_exit"] = operator("resume")  # ~2 s: the stop holds meanwhile
         figures["release_exit"] = operator("release")
         t_stop, t_release = issued.get("stop", float("nan")), issued.get("release", float("nan"))
         figures["t_stop_monotonic"], figures["t_release_monotonic"] = t_stop, t_release
-        status = _run(*palanquin, "operator", *fleet_args, "status", "--json", check=False)
+        report, _ = doctor.communicate(timeout=120)
+        (out / "doctor.txt").write_text(report)
+        figures["doctor_exit"] = doctor.returncode
+        status = on("op", installed, "operator", *fleet_args, *as_operator, "status", "--json")
         (out / "status.json").write_text(status.stdout)
         # until the formation has arrived (seen by the camera PC's pose frames), then end the world
         goal, offsets = np.asarray(st["mission"][-1]), fleet.offsets_m
@@ -509,7 +840,13 @@ def operate(state_file: Path) -> int:
                                 for _, m, t in heard]
         posts_file = out / "world" / "rest_posts.json"
         if posts_file.exists():
-            figures.update(stop_figures(json.loads(posts_file.read_text()), t_stop, t_release))
+            posts = json.loads(posts_file.read_text())
+            figures.update(stop_figures(posts, t_stop, t_release))
+            if secure:  # driven on after the refused stop, until the operator's own
+                t0 = figures["acl"]["t_impostor_stop_monotonic"]
+                figures["acl"]["driven_after_impostor_stop"] = {
+                    rid: any(t0 + 0.5 <= r[0] < t_stop and any(v != 0.0 for v in r[1:]) for r in rows)
+                    for rid, rows in posts.items()}
     finally:
         bus.close()
         (out / "operate.json").write_text(json.dumps(figures, indent=2) + "\n")

@@ -53,6 +53,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="stop after this many frames")
     p.add_argument("--listen", action=Endpoints, help="Zenoh listen endpoint (repeatable)")
     p.add_argument("--connect", action=Endpoints, help="Zenoh connect endpoint (repeatable)")
+    p.add_argument("--zenoh-config", type=existing_file, metavar="FILE",
+                   help="a Zenoh configuration file (json5) instead of the fleet's network section (the "
+                        "secure set-up: TLS certificate, user and password; docs/deploy.md section 9)")
     p.set_defaults(func=main)
 
 
@@ -138,6 +141,11 @@ def _pose_key(fleet) -> str:
 def _open_bus(fleet, args: argparse.Namespace):
     from contract.wire import Decoder
     from contract.zenoh_bus import ZenohBus
+
+    if getattr(args, "zenoh_config", None) is not None:
+        from palanquin.commands._common import open_bus
+
+        return open_bus(fleet, args)
 
     with zenoh_errors(*session_source(fleet, args)):
         return ZenohBus.open(fleet.network, Decoder(fleet.name, fleet.n, fleet.controller.horizon),

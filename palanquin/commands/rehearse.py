@@ -15,16 +15,24 @@ from pathlib import Path
 
 from contract.config.loader import ConfigError
 from palanquin.commands._common import TIMEOUT
+from palanquin.rehearsal import DEFAULT_SCENARIO
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("rehearse", help="the whole lab on one machine: namespaces, systemd, units")
     p.add_argument("--out", type=Path, default=Path("runs/rehearsal"),
                    help="run directory (not under /tmp; replaced)")
-    p.add_argument("--scenario", default="formation_acquisition", help="the world's scenario")
+    p.add_argument("--scenario", default=DEFAULT_SCENARIO, help=f"the world's scenario (default "
+                   f"{DEFAULT_SCENARIO}: five robots carry a plate)")
     p.add_argument("--scheme", default="idmpc", help="the controller scheme (velocity commands: idmpc)")
     p.add_argument("--duration", type=TIMEOUT, help="the world's longest run [s] (default 150; it ends "
                    "once the formation has arrived)")
+    p.add_argument("--secure", action="store_true",
+                   help="the secure set-up (docs/deploy.md section 9): TLS certificates made here, one user "
+                        "per service, router-secure.json5's access control; adds the impostor drills")
+    p.add_argument("--pip-args", default="", metavar="ARGS",
+                   help="extra pip arguments of install.sh, e.g. '--no-index --find-links WHEELS' (the "
+                        "build backend, where the package index is out of reach)")
     p.set_defaults(func=_run)
 
 
@@ -37,7 +45,7 @@ def _run(args: argparse.Namespace) -> int:
         return 2
     try:
         summary = rehearse(args.out, scenario_name=args.scenario, scheme=args.scheme,
-                           duration_s=args.duration)
+                           duration_s=args.duration, secure=args.secure, pip_args=args.pip_args)
     except ValueError as exc:
         raise ConfigError("command line", "--out", str(exc)) from None
     keys = ("start_to_first_step_s", "doctor_exit", "watchdog_recovery_s", "stop_latency_s")

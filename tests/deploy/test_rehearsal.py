@@ -1,17 +1,21 @@
 """The lab rehearsal (issue 19): the whole deployment of docs/deploy.md on this machine, one network
-namespace per machine, the installed units under a live systemd, the world's physics behind the
-Robotino REST APIs, localization on the world's rendered camera, the operator's mission, a
-watchdog drill and a latched stop. One run; the checks read its run directory.
+namespace per machine, the installed units (``install.sh --prefix``, its own virtual environment)
+under a live systemd as the unprivileged service user, the secure set-up (TLS certificates made by
+the rehearsal, one user per service, the operator role), the world's physics behind the Robotino
+REST APIs, localization on the world's rendered camera, the operator's mission, a plate carried to
+its setpoint, a watchdog drill, a latched stop, a robot acting as another and as the operator.
+One run; the checks read its run directory.
 
-Skips (with the reason) where the machine cannot: not root, no iproute2 / util-linux / systemd,
-or no network namespaces. The run directory is ``runs/rehearsal-test`` of the checkout (not under
-/tmp: the namespace mounts its own).
+Skips (with the reason) where the machine cannot: not root, no iproute2 / util-linux / systemd /
+openssl, or no network namespaces. The run directory is ``runs/rehearsal-test`` of the checkout,
+wherever the checkout is (under /tmp too: the namespace binds it back over its private /tmp).
 """
 
 from __future__ import annotations
 
 import csv
 import json
+import secrets
 from pathlib import Path
 
 import numpy as np
@@ -27,17 +31,25 @@ OUT = Path(__file__).resolve().parents[2] / "runs" / "rehearsal-test"
 @pytest.fixture(scope="module")
 def run() -> dict:
     reason = preflight()
-    if reason is None and Path("/tmp") in OUT.parents:
-        reason = (f"this checkout ({OUT.parents[1]}) and its virtual environment are under /tmp, which the "
-                  "systemd namespace replaces with its own; clone it elsewhere to run the rehearsal")
     if reason is not None:
         pytest.skip(f"the rehearsal cannot run here: {reason}")
-    return rehearse(OUT)
+    # The host's /tmp must come out untouched (a bare systemd boot would empty it: notes/systemd.md)
+    sentinel = Path("/tmp") / f"pq-rehearsal-sentinel-{secrets.token_hex(4)}"
+    token = secrets.token_hex(8)
+    sentinel.write_text(token)
+    try:
+        summary = rehearse(OUT, secure=True)
+        summary["host_tmp_untouched"] = sentinel.exists() and sentinel.read_text() == token
+    finally:
+        sentinel.unlink(missing_ok=True)
+    return summary
 
 
 def test_the_rehearsal_runs_the_lab_as_deployed(run: dict) -> None:
     scenario = load_scenario(DEFAULT_SCENARIO)
     n = scenario.fleet.n
+    assert scenario.plate is not None, "the rehearsal's scenario must carry a plate"
+    assert run["host_tmp_untouched"]
     # every installed unit was started by systemd and ran; the drilled agent was restarted
     units = {u: dict(kv.split("=", 1) for kv in v) for u, v in run["units"].items()}
     assert len(units) == 3 + 2 * n
@@ -46,6 +58,13 @@ def test_the_rehearsal_runs_the_lab_as_deployed(run: dict) -> None:
             assert props["ActiveState"] == "active", (u, props)
     victim = scenario.fleet.ids[1]
     assert int(units[f"palanquin-agent@{victim}.service"]["NRestarts"]) >= 1
+    # every service ran as the unprivileged service user, on the installed prefix's interpreter
+    procs = run["processes"]
+    assert set(procs) == set(units) - {"palanquin-world.service"}
+    for u, p in procs.items():
+        assert p["user"] == "palanquin" and p["uid"] != 0, (u, p)
+        venv = "/opt/palanquin/venv/bin"
+        assert p["argv"][:2] == [f"{venv}/python", f"{venv}/palanquin"], (u, p)
     assert run["first_step_all_agents"] and run["start_to_first_step_s"] > 0
     # the doctor on r1 reports all well (its report is in the run directory)
     assert run["doctor_exit"] == 0, (OUT / "doctor.txt").read_text()
@@ -55,6 +74,13 @@ def test_the_rehearsal_runs_the_lab_as_deployed(run: dict) -> None:
     # the watchdog killed the stalled agent, systemd restarted it, it stepped again
     assert run["watchdog_restarted"] and run["watchdog_agent_back"]
     assert run["arrived"], "the formation did not arrive (seen by the camera PC's pose frames)"
+    # the secure set-up: robot r1's certificate with r2-agent's (valid) password opens a session
+    # but publishes nothing on r2's command key; r2's own certificate does; r1's certificate with
+    # the operator's password stops nobody (no holder confirms, every robot is driven on)
+    acl = run["acl"]
+    assert acl["impostor_session"] is True and acl["impostor_probe_heard"] and acl["impostor_cmd_heard"] == 0
+    assert acl["genuine_session"] is True and acl["genuine_probe_heard"] and acl["genuine_cmd_heard"] == 3
+    assert acl["impostor_stop_exit"] == 1 and all(acl["driven_after_impostor_stop"].values())
     # the latched stop: every driver POSTed exact zero and nothing else until the release;
     # resume was refused; after the release every robot was driven again
     assert run["stop_exit"] == 0 and run["resume_while_stopped_exit"] == 1 and run["release_exit"] == 0
@@ -65,10 +91,19 @@ def test_the_rehearsal_runs_the_lab_as_deployed(run: dict) -> None:
         rows = list(csv.DictReader(fh))
     xy = np.array([[float(r["x"]), float(r["y"])] for r in rows]).reshape(-1, n, 2)
     com = xy[-1].mean(axis=0)
-    assert np.linalg.norm(xy[0].mean(axis=0) - scenario.reference.com_m) > 2.0
-    assert np.linalg.norm(com - scenario.reference.com_m) < 0.05
+    goal = scenario.reference.com_m
+    assert np.linalg.norm(xy[0].mean(axis=0) - goal) > 0.4
+    assert np.linalg.norm(com - goal) < 0.05
     assert np.abs(xy[-1] - com - scenario.fleet.offsets_m).max() < 0.05
     assert run["world"]["in_loop"]["localization"] and run["world"]["in_loop"]["driver"]
+    # the plate arrives: from the world's plate trace, never dropped, on every robot, at the goal
+    with (OUT / "world" / "plate.csv").open() as fh:
+        plate = list(csv.DictReader(fh))
+    pose = np.array([[float(r["plate_x"]), float(r["plate_y"])] for r in plate])
+    assert np.linalg.norm(pose[0] - goal) > 0.4 and np.linalg.norm(pose[-1] - goal) < 0.05
+    assert not any(r["dropped"] == "1" for r in plate)
+    assert all(r["active"] == "1" for r in plate[-n:])
+    assert run["world"]["plate"]["delivered"]
     # the evidence: summary, pictures, every service's journal
     assert (OUT / "summary.json").exists() and (OUT / "world" / "topdown.png").exists()
     for u in units:
