@@ -68,6 +68,7 @@ DEFAULT_SCENARIO = "plate_hold"  # five robots carry a plate, held by friction o
 DEFAULT_SCHEME = "idmpc"  # a velocity command: what the REST API takes (tests/inloop explains why)
 DEFAULT_DURATION_S = 150.0  # the world's longest run; it ends once the formation has arrived
 ARRIVED_M = 0.03  # arrived: COM within 3 cm of the goal and every robot within 3 cm of its place
+RECOVERED_STEPS = 3  # after the watchdog drill: every agent's last 3 steps drove (none held its robot)
 SERVICE_USER = "palanquin"  # the units' User= (deploy/*.service), made in the namespace as install.sh does
 # TLS identities of the secure variant: one certificate per machine (docs/deploy.md, section 9); the
 # world stands in for the camera's cable, so it gets one too (and one rule: rehearsal_acl)
@@ -275,14 +276,15 @@ class Lab:
         _link_dependencies(Path(sysconfig.get_path("purelib")), site)
         etc = tree / "etc" / "palanquin"
         from contract.config.fleet import load_fleet
-        from contract.config.loader import builtin_dir
         from contract.config.scenario import load_scenario
         from palanquin.sim_service import rendered_localization, write_camera_calibration
 
         base = load_scenario(scenario_name)
         batches = base.fleet.network.tx_queue_batches
         fleet_doc = {
-            "extends": str(builtin_dir("fleets") / f"{Path(str(base.fleet.source)).stem}.yaml"),
+            # the built-in fleet by name: the installed package's copy (a path into the checkout
+            # would be one the services may not see: ProtectHome, PrivateTmp)
+            "extends": Path(str(base.fleet.source)).stem,
             "fleet": FLEET_NAME,
             "controller": {"scheme": scheme},
             "network": {"mode": "client", "listen": [], "connect": [f"tcp/{CAM_IP}:{ROUTER_PORT}"],
@@ -612,21 +614,82 @@ def rehearse(out: Path, *, scenario_name: str = DEFAULT_SCENARIO, scheme: str = 
                 "show", u, "-p", "ActiveState,Result,NRestarts,ExecMainStatus", check=False).stdout.split()
         summary["processes"] = lab.service_users(all_units)
         lab.journals(all_units)
+        posts = out / "world" / "rest_posts.json"
+        if posts.exists() and "t_stop_monotonic" in summary:
+            timeline_figure(json.loads(posts.read_text()), summary, out / "rehearsal.png")
     finally:
         lab.close()
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     return summary
 
 
+def timeline_figure(posts: dict[str, list[list[float]]], run: dict, path: Path) -> None:
+    """The rehearsal at a glance: each robot's commanded speed as its REST API received it, with
+    the operator's and the drills' moments (top), and the latched stop up close (bottom)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    t0 = min(r[0] for rows in posts.values() for r in rows)
+    fig, (ax, zoom) = plt.subplots(2, 1, figsize=(9, 6.5), gridspec_kw={"height_ratios": [3, 2]})
+
+    def t(key: str) -> float | None:
+        v = run.get(key)
+        return None if v is None or not np.isfinite(v) else float(v) - t0
+
+    spans = [("t_drill_monotonic", "t_back_monotonic", "tab:orange",
+              "watchdog drill: agent stalled, killed, restarted"),
+             ("t_back_monotonic", "t_recovered_monotonic", "tab:olive", "restarted agent back: until every "
+              "agent drives"),
+             ("t_stop_monotonic", "t_release_monotonic", "tab:red", "latched stop")]
+    for a, b, colour, label in spans:
+        if t(a) is not None and t(b) is not None:
+            ax.axvspan(t(a), t(b), color=colour, alpha=0.15, label=label)
+    for key, style, label in (("t_mission_monotonic", "k--", "operator: mission"),
+                              ("t_arrived_monotonic", "g--", "arrived (camera PC's pose frames)")):
+        if t(key) is not None:
+            ax.axvline(t(key), color=style[0], ls="--", lw=1, label=label)
+    acl = run.get("acl") or {}
+    if acl.get("t_impostor_stop_monotonic") is not None:
+        ax.axvline(acl["t_impostor_stop_monotonic"] - t0, color="tab:purple", ls=":", lw=1.5,
+                   label="r1's certificate as the operator: stop (refused)")
+    t_stop = t("t_stop_monotonic")
+    for rid, rows in posts.items():
+        a = np.asarray(rows, dtype=float).reshape(-1, 4)
+        speed = np.hypot(a[:, 1], a[:, 2])
+        ax.step(a[:, 0] - t0, speed, where="post", lw=1, label=rid)
+        if t_stop is not None:
+            lat = (run.get("stop_latency_s") or {}).get(rid)
+            zoom.step(1e3 * (a[:, 0] - t0 - t_stop), speed, where="post", marker=".", ms=4,
+                      label=f"{rid}: {1e3 * lat:.0f} ms" if lat is not None else rid)
+    ax.set(xlabel="t [s] (from the first REST POST)", ylabel="POSTed speed [m/s]",
+           title=f"palanquin rehearse: {run.get('scenario')} ({len(posts)} robots, "
+                 f"{'secure' if run.get('secure') else 'plain'} set-up)")
+    ax.legend(fontsize=7, ncol=2, loc="upper right")
+    zoom.axvline(0.0, color="tab:red", lw=1)
+    zoom.set(xlim=(-400, 800), xlabel="t - the operator's stop publication [ms]", ylabel="POSTed speed [m/s]",
+             title="the latched stop: each robot's first exact-zero POST (latency in the legend)")
+    zoom.legend(fontsize=7, ncol=5)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def stop_figures(posts: dict[str, list[list[float]]], t_stop: float, t_release: float) -> dict:
     """From every robot's REST POSTs ``[t, vx, vy, omega]`` (monotonic clock): the stop latency
     (publication of the stop -> the first exact-zero POST), whether every POST from then until
-    the release was zero, and whether the robot was driven again after the release."""
+    the release was zero, whether the robot was driven again after the release, and whether it
+    was being driven at the stop (its last POST before it not zero: else the latency means
+    nothing)."""
     import numpy as np
 
-    lat, held, moving = {}, {}, {}
+    lat, held, moving, before = {}, {}, {}, {}
     for rid, rows in posts.items():
         a = np.array(rows, dtype=float).reshape(-1, 4)
+        prior = a[a[:, 0] < t_stop]
+        before[rid] = bool(len(prior) and np.any(prior[-1, 1:] != 0.0))
         zero = a[(a[:, 0] >= t_stop) & np.all(a[:, 1:] == 0.0, axis=1)]
         if not len(zero):
             lat[rid], held[rid] = None, False
@@ -635,7 +698,8 @@ def stop_figures(posts: dict[str, list[list[float]]], t_stop: float, t_release: 
             during = a[(a[:, 0] >= zero[0, 0]) & (a[:, 0] < t_release)]
             held[rid] = bool(np.all(during[:, 1:] == 0.0))
         moving[rid] = bool(np.any(a[a[:, 0] > t_release][:, 1:] != 0.0))
-    return {"stop_latency_s": lat, "zero_while_stopped": held, "moving_after_release": moving}
+    return {"stop_latency_s": lat, "zero_while_stopped": held, "moving_after_release": moving,
+            "moving_before_stop": before}
 
 
 # -- the operator's part, run inside the operator's namespace --------------------------------------
@@ -761,8 +825,23 @@ def operate(state_file: Path) -> int:
 
     try:
         n = fleet.n
-        ok = wait_until(lambda: len({t.robot for _, _, t in heard}) == n, 180.0)
+        checked = [0.0]
+
+        def stepping_or_failed() -> bool:
+            if len({t.robot for _, _, t in heard}) == n:
+                return True
+            if time.monotonic() - checked[0] > 2.0:  # a unit that failed for good: no use waiting
+                checked[0] = time.monotonic()
+                failed = systemctl("list-units", "--state=failed", "--plain", "--no-legend", "palanquin*")
+                figures["failed_units"] = [line.split()[0] for line in failed.stdout.splitlines() if line]
+                return bool(figures["failed_units"])
+            return False
+
+        wait_until(stepping_or_failed, 180.0)
+        ok = len({t.robot for _, _, t in heard}) == n
         figures["first_step_all_agents"] = ok
+        if not ok:
+            raise RuntimeError(f"not every agent stepped; failed units: {figures.get('failed_units')}")
         if ok:
             firsts = {}
             for w, _, t in heard:
@@ -777,6 +856,7 @@ def operate(state_file: Path) -> int:
         wp.write_text(yaml.safe_dump({"waypoints": st["mission"]}))
         figures["mission_exit"] = operator("mission", "--file", str(wp))
         t_mission = time.monotonic()
+        figures["t_mission_monotonic"] = t_mission
         moving = wait_until(lambda: any(not t.stopped and m > t_mission for _, m, t in heard), 20.0)
         figures["agents_driving_after_mission"] = moving
         figures["agent_status"] = {  # systemd's STATUS= line of each agent: why it holds, if it does
@@ -786,6 +866,7 @@ def operate(state_file: Path) -> int:
         # the watchdog drill on the second robot's agent
         victim = fleet.ids[1 % n]
         t_drill = time.monotonic()
+        figures["t_drill_monotonic"] = t_drill
         systemctl("kill", "-s", "SIGUSR1", f"palanquin-agent@{victim}.service")
         unit = f"palanquin-agent@{victim}.service"
         if secure:  # the access-control drills while the watchdog does its work
@@ -806,11 +887,25 @@ def operate(state_file: Path) -> int:
         if back:
             t_back = min(m for _, m, t in heard if t.robot == vi and m > t_drill + 0.5)
             figures["watchdog_recovery_s"] = t_back - t_drill
+            figures["t_back_monotonic"] = t_back
         if secure:
             said, _ = imp.communicate(timeout=60)
             acl["impostor_stop_exit"], acl["impostor_stop_said"] = imp.returncode, said.strip()
             figures["acl"] = acl
-        pump(time.monotonic() + 1.0)
+
+        # the formation recovers: every agent drives again (its last few steps not holding), so
+        # the stop below meets moving robots
+        def driving() -> bool:
+            if not back:
+                return False
+            last = {i: [t.stopped for _, m, t in heard if t.robot == i and m > t_back][-RECOVERED_STEPS:]
+                    for i in range(n)}
+            return all(len(v) == RECOVERED_STEPS and not any(v) for v in last.values())
+
+        figures["formation_recovered"] = wait_until(driving, 60.0)
+        if figures["formation_recovered"]:
+            figures["t_recovered_monotonic"] = time.monotonic()
+            figures["formation_recovery_s"] = figures["t_recovered_monotonic"] - t_drill
         # the latched stop and its release (times: when the operator published them)
         figures["stop_exit"] = operator("stop")
         figures["resume_while_stopped_exit"] = operator("resume")  # ~2 s: the stop holds meanwhile
@@ -835,6 +930,7 @@ def operate(state_file: Path) -> int:
                         and np.abs(p - com - offsets).max() < ARRIVED_M)
 
         figures["arrived"] = wait_until(arrived, st["duration_s"])
+        figures["t_arrived_monotonic"] = time.monotonic()
         systemctl("stop", "palanquin-world.service")
         figures["telemetry"] = [{"robot": t.robot, "k": t.k, "stopped": t.stopped, "t_monotonic": m}
                                 for _, m, t in heard]

@@ -21,7 +21,7 @@ from palanquin.rehearsal import DEFAULT_SCENARIO
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("rehearse", help="the whole lab on one machine: namespaces, systemd, units")
     p.add_argument("--out", type=Path, default=Path("runs/rehearsal"),
-                   help="run directory (not under /tmp; replaced)")
+                   help="run directory (replaced)")
     p.add_argument("--scenario", default=DEFAULT_SCENARIO, help=f"the world's scenario (default "
                    f"{DEFAULT_SCENARIO}: five robots carry a plate)")
     p.add_argument("--scheme", default="idmpc", help="the controller scheme (velocity commands: idmpc)")

@@ -71,8 +71,10 @@ def test_the_rehearsal_runs_the_lab_as_deployed(run: dict) -> None:
     # the mission came from the operator (the world publishes none): the operator's revision
     status = json.loads((OUT / "status.json").read_text())
     assert run["mission_exit"] == 0 and status["mission_revision"] > SCENARIO_REVISION
-    # the watchdog killed the stalled agent, systemd restarted it, it stepped again
-    assert run["watchdog_restarted"] and run["watchdog_agent_back"]
+    # the watchdog killed the stalled agent, systemd restarted it, it stepped again, and the
+    # formation drove on (every agent's last steps before the stop not holding its robot)
+    assert run["watchdog_restarted"] and run["watchdog_agent_back"] and run["formation_recovered"]
+    assert run["formation_recovery_s"] >= run["watchdog_recovery_s"] > 0
     assert run["arrived"], "the formation did not arrive (seen by the camera PC's pose frames)"
     # the secure set-up: robot r1's certificate with r2-agent's (valid) password opens a session
     # but publishes nothing on r2's command key; r2's own certificate does; r1's certificate with
@@ -81,9 +83,10 @@ def test_the_rehearsal_runs_the_lab_as_deployed(run: dict) -> None:
     assert acl["impostor_session"] is True and acl["impostor_probe_heard"] and acl["impostor_cmd_heard"] == 0
     assert acl["genuine_session"] is True and acl["genuine_probe_heard"] and acl["genuine_cmd_heard"] == 3
     assert acl["impostor_stop_exit"] == 1 and all(acl["driven_after_impostor_stop"].values())
-    # the latched stop: every driver POSTed exact zero and nothing else until the release;
-    # resume was refused; after the release every robot was driven again
+    # the latched stop met moving robots; every driver POSTed exact zero and nothing else until
+    # the release; resume was refused; after the release every robot was driven again
     assert run["stop_exit"] == 0 and run["resume_while_stopped_exit"] == 1 and run["release_exit"] == 0
+    assert all(run["moving_before_stop"].values()), run["moving_before_stop"]
     assert all(v is not None for v in run["stop_latency_s"].values())
     assert all(run["zero_while_stopped"].values()) and all(run["moving_after_release"].values())
     # the formation arrives: from the world's own trace, independently of its summary
@@ -106,5 +109,6 @@ def test_the_rehearsal_runs_the_lab_as_deployed(run: dict) -> None:
     assert run["world"]["plate"]["delivered"]
     # the evidence: summary, pictures, every service's journal
     assert (OUT / "summary.json").exists() and (OUT / "world" / "topdown.png").exists()
+    assert (OUT / "rehearsal.png").stat().st_size > 0
     for u in units:
         assert (OUT / "journal" / f"{u}.log").stat().st_size > 0
