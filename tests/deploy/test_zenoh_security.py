@@ -238,6 +238,28 @@ def test_only_localization_can_publish_pose_frames(router: SecureRouter) -> None
         seen.wait_for(pose, "frame-1")
 
 
+@pytest.mark.parametrize("what", ["reference", "path", "map"])
+def test_only_the_navigators_agent_publishes_the_reference_path_and_map(router: SecureRouter,
+                                                                        what: str) -> None:
+    from contract.config.fleet import load_fleet
+    from contract.config.loader import builtin_dir
+
+    # the file's "navigator" policy names r4-agent: the hardware experiment's navigation.mapper
+    assert load_fleet(builtin_dir("fleets") / "four_hardware.yaml").navigation.mapper == "r4"
+    key = f"palanquin/{FLEET}/{what}"
+    with login(router, "operator") as watcher, login(router, "r1-agent") as other, \
+            login(router, "r4-agent") as navigator:
+        seen = Recorder(watcher)
+        put_until_seen(navigator, seen, key, "warm-up")
+
+        other.put(key, "forged")
+        put_until_seen(other, seen, f"palanquin/{FLEET}/robot/r1/cmd", "marker")
+        assert (key, "forged") not in seen.samples
+
+        navigator.put(key, "genuine")
+        seen.wait_for(key, "genuine")
+
+
 def test_only_a_robots_driver_can_publish_its_laser_scan(router: SecureRouter) -> None:
     r1_laser = keys.laser(FLEET, "r1")
     with login(router, "operator") as watcher, login(router, "r2-driver") as other, \
