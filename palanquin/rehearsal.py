@@ -68,6 +68,7 @@ DEFAULT_SCENARIO = "plate_hold"  # five robots carry a plate, held by friction o
 DEFAULT_SCHEME = "idmpc"  # a velocity command: what the REST API takes (tests/inloop explains why)
 DEFAULT_DURATION_S = 150.0  # the world's longest run; it ends once the formation has arrived
 ARRIVED_M = 0.03  # arrived: COM within 3 cm of the goal and every robot within 3 cm of its place
+STOP_WITHIN_S = 0.3  # the issue's bound: a latched stop brings every robot to zero within 300 ms
 RECOVERED_STEPS = 3  # after the watchdog drill: every agent's last 3 steps drove (none held its robot)
 SERVICE_USER = "palanquin"  # the units' User= (deploy/*.service), made in the namespace as install.sh does
 # TLS identities of the secure variant: one certificate per machine (docs/deploy.md, section 9); the
@@ -490,25 +491,49 @@ class Lab:
         return self.nsenter("systemctl", *argv, check=check)
 
     def journals(self, units: list[str]) -> None:
+        """Every unit's journal into out/journal/<unit>.log (the journalctl calls side by side)."""
         d = self.out / "journal"
         d.mkdir(exist_ok=True)
+        procs = []
         for u in units:
-            res = self.nsenter("journalctl", "-u", u, "--no-pager", "-o", "short-precise", check=False)
-            (d / f"{u}.log").write_text(res.stdout + res.stderr)
+            fh = (d / f"{u}.log").open("w")
+            argv = ["journalctl", "-u", u, "--no-pager", "-o", "short-precise"]
+            procs.append((fh, subprocess.Popen(["nsenter", "-t", str(self.systemd_pid), "-m", "-p", *argv],
+                                               stdout=fh, stderr=subprocess.STDOUT)))
+        for fh, proc in procs:
+            proc.wait(timeout=60)
+            fh.close()
 
-    def service_users(self, units: list[str]) -> dict[str, dict]:
-        """Who each running unit's main process is, and which interpreter it runs: from /proc."""
-        seen = {}
-        for u in units:
-            pid = self.systemctl("show", u, "-p", "MainPID", "--value", check=False).stdout.strip()
-            if pid in ("", "0"):
+    def unit_states(self, units: list[str]) -> tuple[dict[str, list[str]], dict[str, dict]]:
+        """Each unit's ``K=V`` state (ActiveState, Result, NRestarts, ExecMainStatus), and who each
+        running unit's main process is (uid, user, the first three words of its command line),
+        read in the namespace's /proc; the user name from the namespace's /etc/passwd."""
+        res = self.systemctl("show", *units, "-p", "Id,ActiveState,Result,NRestarts,ExecMainStatus,MainPID",
+                             check=False)
+        states, pids = {}, {}
+        for block in res.stdout.strip().split("\n\n"):
+            kv = dict(line.split("=", 1) for line in block.splitlines() if "=" in line)
+            unit, pid = kv.pop("Id", None), kv.pop("MainPID", "0")
+            if unit is None:
                 continue
-            status = self.nsenter("cat", f"/proc/{pid}/status", check=False).stdout
-            uid = next((line.split()[1] for line in status.splitlines() if line.startswith("Uid:")), None)
-            user = self.nsenter("id", "-nu", uid, check=False).stdout.strip() if uid is not None else None
-            cmd = self.nsenter("cat", f"/proc/{pid}/cmdline", check=False).stdout.split("\0")
-            seen[u] = {"uid": None if uid is None else int(uid), "user": user, "argv": cmd[:3]}
-        return seen
+            states[unit] = [f"{k}={v}" for k, v in kv.items()]
+            if pid not in ("", "0"):
+                pids[unit] = pid
+        script = ("for p in " + " ".join(pids.values()) + "; do printf '%s\\t%s\\t' $p "
+                  "$(awk '/^Uid:/ {print $2}' /proc/$p/status); tr '\\0' '\\t' < /proc/$p/cmdline; echo; "
+                  "done")
+        lines = self.nsenter("sh", "-c", script, check=False).stdout.splitlines() if pids else []
+        passwd = self.out / "ns" / "etc-upper" / "passwd"
+        names = {int(f[2]): f[0] for f in (line.split(":") for line in
+                                           (passwd if passwd.exists() else Path("/etc/passwd")).read_text()
+                                           .splitlines()) if len(f) > 2}
+        by_pid = {}
+        for line in lines:
+            f = line.split("\t")
+            if len(f) >= 3 and f[1].isdigit():
+                uid = int(f[1])
+                by_pid[f[0]] = {"uid": uid, "user": names.get(uid), "argv": [a for a in f[2:] if a][:3]}
+        return states, {u: by_pid[pid] for u, pid in pids.items() if pid in by_pid}
 
     def close(self) -> None:
         if self.pip is not None:
@@ -609,10 +634,7 @@ def rehearse(out: Path, *, scenario_name: str = DEFAULT_SCENARIO, scheme: str = 
         world = out / "world" / "summary.json"
         if world.exists():
             summary["world"] = json.loads(world.read_text())
-        for u in all_units:
-            summary.setdefault("units", {})[u] = lab.systemctl(
-                "show", u, "-p", "ActiveState,Result,NRestarts,ExecMainStatus", check=False).stdout.split()
-        summary["processes"] = lab.service_users(all_units)
+        summary["units"], summary["processes"] = lab.unit_states(all_units)
         lab.journals(all_units)
         posts = out / "world" / "rest_posts.json"
         if posts.exists() and "t_stop_monotonic" in summary:
@@ -621,6 +643,54 @@ def rehearse(out: Path, *, scenario_name: str = DEFAULT_SCENARIO, scheme: str = 
         lab.close()
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     return summary
+
+
+def verdict(run: dict, *, timing: bool = True) -> list[str]:
+    """What the rehearsal did not show (empty: the lab passed): the acceptance checks of
+    docs/deploy.md section 7 on a summary of :func:`rehearse`. ``timing``: also the stop's bound
+    (every robot at zero within :data:`STOP_WITHIN_S`), a figure of the machine's load."""
+    units = {u: dict(kv.split("=", 1) for kv in v) for u, v in run.get("units", {}).items()}
+    plate = (run.get("world") or {}).get("plate")
+    checks = [
+        ("every service's unit is active", bool(units) and all(
+            p.get("ActiveState") == "active" for u, p in units.items() if u != "palanquin-world.service")),
+        ("every service runs as the palanquin user from /opt/palanquin", bool(run.get("processes")) and all(
+            p["user"] == SERVICE_USER and p["argv"][:1] == ["/opt/palanquin/venv/bin/python"]
+            for p in run["processes"].values())),
+        ("every agent stepped", run.get("first_step_all_agents") is True),
+        ("palanquin doctor on the first robot: all well", run.get("doctor_exit") == 0),
+        ("the operator's mission was confirmed and the agents drove", run.get("mission_exit") == 0
+         and run.get("agents_driving_after_mission") is True),
+        ("the watchdog killed the stalled agent and systemd restarted it",
+         run.get("watchdog_restarted") is True and run.get("watchdog_agent_back") is True),
+        ("the formation drove again after the restart", run.get("formation_recovered") is True),
+        ("the stop met moving robots and held every one at exact zero until the release",
+         bool(run.get("moving_before_stop")) and all(run["moving_before_stop"].values())
+         and all((run.get("zero_while_stopped") or {"": False}).values())
+         and all(v is not None for v in (run.get("stop_latency_s") or {"": None}).values())),
+        ("resume did not lift the stop; release did and every robot drove again",
+         run.get("resume_while_stopped_exit") == 1 and run.get("release_exit") == 0
+         and all((run.get("moving_after_release") or {"": False}).values())),
+        ("the formation arrived (camera PC's pose frames)", run.get("arrived") is True),
+    ]
+    if plate is not None:
+        checks.append(("the plate was delivered, never dropped", bool(plate.get("delivered"))
+                       and not plate.get("dropped")))
+    if run.get("secure"):
+        acl = run.get("acl") or {}
+        checks += [
+            ("r1's certificate with r2-agent's password published nothing of r2's",
+             acl.get("impostor_session") is True and acl.get("impostor_probe_heard") is True
+             and acl.get("impostor_cmd_heard") == 0 and acl.get("genuine_cmd_heard", 0) > 0),
+            ("r1's certificate with the operator's password stopped nobody",
+             acl.get("impostor_stop_exit") == 1
+             and all((acl.get("driven_after_impostor_stop") or {"": False}).values())),
+        ]
+    if timing:
+        lat = [v for v in (run.get("stop_latency_s") or {}).values() if v is not None]
+        checks.append((f"every robot at zero within {1e3 * STOP_WITHIN_S:.0f} ms of the stop",
+                       bool(lat) and max(lat) < STOP_WITHIN_S))
+    return [name for name, ok in checks if not ok]
 
 
 def timeline_figure(posts: dict[str, list[list[float]]], run: dict, path: Path) -> None:
@@ -915,8 +985,8 @@ def operate(state_file: Path) -> int:
         report, _ = doctor.communicate(timeout=120)
         (out / "doctor.txt").write_text(report)
         figures["doctor_exit"] = doctor.returncode
-        status = on("op", installed, "operator", *fleet_args, *as_operator, "status", "--json")
-        (out / "status.json").write_text(status.stdout)
+        argv = on_argv("op", installed, "operator", *fleet_args, *as_operator, "status", "--json")
+        status = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         # until the formation has arrived (seen by the camera PC's pose frames), then end the world
         goal, offsets = np.asarray(st["mission"][-1]), fleet.offsets_m
 
@@ -931,6 +1001,7 @@ def operate(state_file: Path) -> int:
 
         figures["arrived"] = wait_until(arrived, st["duration_s"])
         figures["t_arrived_monotonic"] = time.monotonic()
+        (out / "status.json").write_text(status.communicate(timeout=60)[0])  # taken while they drove
         systemctl("stop", "palanquin-world.service")
         figures["telemetry"] = [{"robot": t.robot, "k": t.k, "stopped": t.stopped, "t_monotonic": m}
                                 for _, m, t in heard]

@@ -1,7 +1,8 @@
 """``palanquin rehearse``: the lab of docs/deploy.md on one machine, as deployed (see
 :mod:`palanquin.rehearsal`): network namespaces per machine, the installed units under a live
 systemd, the world's physics behind the Robotino REST APIs, the operator's mission, a watchdog
-drill and a latched stop. Needs root; exits 2 (with the reason) where the machine cannot.
+drill and a latched stop. Needs root; exits 2 (with the reason) where the machine cannot, 1 when
+a check failed (each one named), 0 when the lab passed.
 
     sudo palanquin rehearse --out runs/rehearsal
 """
@@ -37,7 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from palanquin.rehearsal import preflight, rehearse
+    from palanquin.rehearsal import preflight, rehearse, verdict
 
     reason = preflight()
     if reason is not None:
@@ -48,7 +49,12 @@ def _run(args: argparse.Namespace) -> int:
                            duration_s=args.duration, secure=args.secure, pip_args=args.pip_args)
     except ValueError as exc:
         raise ConfigError("command line", "--out", str(exc)) from None
-    keys = ("start_to_first_step_s", "doctor_exit", "watchdog_recovery_s", "stop_latency_s")
+    keys = ("start_to_first_step_s", "watchdog_recovery_s", "formation_recovery_s", "stop_latency_s")
     print(json.dumps({k: summary.get(k) for k in keys}, indent=2))
-    print(f"run directory: {args.out}")
-    return 0
+    print(f"run directory: {args.out} (summary.json, rehearsal.png, journal/, world/)")
+    failed = verdict(summary)
+    for what in failed:
+        print(f"palanquin rehearse: NOT shown: {what}", file=sys.stderr)
+    if not failed:
+        print("palanquin rehearse: the lab passed every check")
+    return 1 if failed else 0

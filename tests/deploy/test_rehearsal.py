@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from contract.config.scenario import load_scenario
-from palanquin.rehearsal import DEFAULT_SCENARIO, preflight, rehearse
+from palanquin.rehearsal import DEFAULT_SCENARIO, preflight, rehearse, stop_figures, verdict
 from sim.peer import SCENARIO_REVISION
 
 OUT = Path(__file__).resolve().parents[2] / "runs" / "rehearsal-test"
@@ -110,5 +110,21 @@ def test_the_rehearsal_runs_the_lab_as_deployed(run: dict) -> None:
     # the evidence: summary, pictures, every service's journal
     assert (OUT / "summary.json").exists() and (OUT / "world" / "topdown.png").exists()
     assert (OUT / "rehearsal.png").stat().st_size > 0
+    # and `palanquin rehearse` reaches the same verdict (its exit code); the 300 ms bound of the
+    # stop is a figure of this machine's load (docs/deploy.md), not asserted here
+    assert verdict(run, timing=False) == []
     for u in units:
         assert (OUT / "journal" / f"{u}.log").stat().st_size > 0
+
+
+def test_the_stop_figures_read_the_rest_posts_as_stated() -> None:
+    # [t, vx, vy, omega] POSTs 50 ms apart; the stop is published at t = 1.02, released at 2.0
+    driven = [[0.05 * i, 0.1 if i <= 20 or i == 41 else 0.0, 0.0, 0.0] for i in range(42)]
+    idle = [[0.05 * i, 0.0, 0.0, 0.0] for i in range(40)]  # never moved: zero at once, but not moving
+    leaky = [list(r) for r in driven]
+    leaky[30][1] = 0.02  # one non-zero POST while stopped (t = 1.5)
+    f = stop_figures({"a": driven, "b": idle, "c": leaky}, t_stop=1.02, t_release=2.0)
+    assert f["stop_latency_s"]["a"] == pytest.approx(0.03) and f["stop_latency_s"]["b"] == pytest.approx(0.03)
+    assert f["moving_before_stop"] == {"a": True, "b": False, "c": True}
+    assert f["zero_while_stopped"] == {"a": True, "b": True, "c": False}
+    assert f["moving_after_release"] == {"a": True, "b": False, "c": True}
