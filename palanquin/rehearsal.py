@@ -717,8 +717,10 @@ def timeline_figure(posts: dict[str, list[list[float]]], run: dict, path: Path) 
     for a, b, colour, label in spans:
         if t(a) is not None and t(b) is not None:
             ax.axvspan(t(a), t(b), color=colour, alpha=0.15, label=label)
-    for key, style, label in (("t_mission_monotonic", "k--", "operator: mission"),
-                              ("t_arrived_monotonic", "g--", "arrived (camera PC's pose frames)")):
+    mission = (("t_mission_published_monotonic", "k--", "operator: mission published")
+               if t("t_mission_published_monotonic") is not None else
+               ("t_mission_monotonic", "k--", "operator: mission confirmed"))
+    for key, style, label in (mission, ("t_arrived_monotonic", "g--", "arrived (camera PC's pose frames)")):
         if t(key) is not None:
             ax.axvline(t(key), color=style[0], ls="--", lw=1, label=label)
     acl = run.get("acl") or {}
@@ -926,7 +928,8 @@ def operate(state_file: Path) -> int:
         wp.write_text(yaml.safe_dump({"waypoints": st["mission"]}))
         figures["mission_exit"] = operator("mission", "--file", str(wp))
         t_mission = time.monotonic()
-        figures["t_mission_monotonic"] = t_mission
+        figures["t_mission_monotonic"] = t_mission  # the command returned: published and confirmed
+        figures["t_mission_published_monotonic"] = issued.get("mission")
         moving = wait_until(lambda: any(not t.stopped and m > t_mission for _, m, t in heard), 20.0)
         figures["agents_driving_after_mission"] = moving
         figures["agent_status"] = {  # systemd's STATUS= line of each agent: why it holds, if it does
