@@ -443,8 +443,9 @@ class Lab:
             mount -t tmpfs tmpfs /opt
             mkdir -p /opt/palanquin && mount --bind {tree}/opt/palanquin /opt/palanquin
             # install.sh's first step on a lab machine (it skips it with --prefix): the service user
-            useradd --system --user-group --home-dir /var/lib/palanquin --no-create-home \\
-                --shell /usr/sbin/nologin --comment "palanquin services" {SERVICE_USER}
+            getent passwd {SERVICE_USER} >/dev/null || useradd --system --user-group \\
+                --home-dir /var/lib/palanquin --no-create-home --shell /usr/sbin/nologin \\
+                --comment "palanquin services" {SERVICE_USER}
             chgrp -R {SERVICE_USER} /etc/palanquin     # 0750 / 0640: readable by the services only
             mkdir -p /run/systemd/system && cp -r {units}/. /run/systemd/system/
             exec env container=other {SYSTEMD} --system --unit=basic.target --log-target=null
