@@ -665,8 +665,8 @@ def verdict(run: dict, *, timing: bool = True) -> list[str]:
         ("the watchdog killed the stalled agent and systemd restarted it",
          run.get("watchdog_restarted") is True and run.get("watchdog_agent_back") is True),
         ("the formation drove again after the restart", run.get("formation_recovered") is True),
-        ("the stop met moving robots and held every one at exact zero until the release",
-         bool(run.get("moving_before_stop")) and all(run["moving_before_stop"].values())
+        ("the stop met a driven formation and held every robot at exact zero until the release",
+         bool(run.get("driven_before_stop")) and all(run["driven_before_stop"].values())
          and all((run.get("zero_while_stopped") or {"": False}).values())
          and all(v is not None for v in (run.get("stop_latency_s") or {"": None}).values())),
         ("resume did not lift the stop; release did and every robot drove again",
@@ -687,10 +687,11 @@ def verdict(run: dict, *, timing: bool = True) -> list[str]:
              acl.get("impostor_stop_exit") == 1
              and all((acl.get("driven_after_impostor_stop") or {"": False}).values())),
         ]
-    if timing:
-        lat = [v for v in (run.get("stop_latency_s") or {}).values() if v is not None]
-        checks.append((f"every robot at zero within {1e3 * STOP_WITHIN_S:.0f} ms of the stop",
-                       bool(lat) and max(lat) < STOP_WITHIN_S))
+    if timing:  # the latency of the robots that were moving at the stop's instant
+        moving = run.get("moving_before_stop") or {}
+        lat = [v for r, v in (run.get("stop_latency_s") or {}).items() if moving.get(r) and v is not None]
+        checks.append((f"every robot moving at the stop at zero within {1e3 * STOP_WITHIN_S:.0f} ms (and "
+                       "at least one was moving)", bool(lat) and max(lat) < STOP_WITHIN_S))
     return [name for name, ok in checks if not ok]
 
 
@@ -750,19 +751,23 @@ def timeline_figure(posts: dict[str, list[list[float]]], run: dict, path: Path) 
     plt.close(fig)
 
 
-def stop_figures(posts: dict[str, list[list[float]]], t_stop: float, t_release: float) -> dict:
+def stop_figures(posts: dict[str, list[list[float]]], t_stop: float, t_release: float,
+                 driven_window_s: float = 1.0) -> dict:
     """From every robot's REST POSTs ``[t, vx, vy, omega]`` (monotonic clock): the stop latency
     (publication of the stop -> the first exact-zero POST), whether every POST from then until
     the release was zero, whether the robot was driven again after the release, and whether it
-    was being driven at the stop (its last POST before it not zero: else the latency means
-    nothing)."""
+    was being driven at the stop (its last POST before it not zero: else its latency means
+    nothing) or within ``driven_window_s`` before it (an agent may hold its robot for a step on a
+    late plan)."""
     import numpy as np
 
-    lat, held, moving, before = {}, {}, {}, {}
+    lat, held, moving, before, driven = {}, {}, {}, {}, {}
     for rid, rows in posts.items():
         a = np.array(rows, dtype=float).reshape(-1, 4)
         prior = a[a[:, 0] < t_stop]
         before[rid] = bool(len(prior) and np.any(prior[-1, 1:] != 0.0))
+        recent = prior[prior[:, 0] >= t_stop - driven_window_s]
+        driven[rid] = bool(np.any(recent[:, 1:] != 0.0))
         zero = a[(a[:, 0] >= t_stop) & np.all(a[:, 1:] == 0.0, axis=1)]
         if not len(zero):
             lat[rid], held[rid] = None, False
@@ -772,7 +777,7 @@ def stop_figures(posts: dict[str, list[list[float]]], t_stop: float, t_release: 
             held[rid] = bool(np.all(during[:, 1:] == 0.0))
         moving[rid] = bool(np.any(a[a[:, 0] > t_release][:, 1:] != 0.0))
     return {"stop_latency_s": lat, "zero_while_stopped": held, "moving_after_release": moving,
-            "moving_before_stop": before}
+            "moving_before_stop": before, "driven_before_stop": driven}
 
 
 # -- the operator's part, run inside the operator's namespace --------------------------------------
