@@ -15,23 +15,33 @@ world         10.77.0.3,          the physics behind one emulated Robotino REST 
 operator      10.77.0.4           ``palanquin operator ...`` and ``palanquin doctor``
 ============  ==================  ==========================================================
 
-The services are the installed units (``deploy/install.sh --prefix`` into the run directory)
-run by a live systemd, PID 1 of a new PID + mount namespace booted with the recipe of
-notes/systemd.md (its own ``/run``, ``/tmp``, ``/var/{lib,log,tmp}``, an overlay on ``/etc``, no
-tmpfiles or sysusers rules: the host is never touched). Each unit gets one drop-in
-(``NetworkNamespacePath=`` of its machine; ``User=root`` and the interpreter's prefix bound
-read-only, because the rehearsal reuses this checkout's virtual environment instead of
-installing one; see docs/deploy.md).
+The services are the installed units run by a live systemd, PID 1 of a new PID + mount namespace
+booted with the recipe of notes/systemd.md (its own ``/run``, ``/tmp``, ``/var/{lib,log,tmp}``,
+an overlay on ``/etc``, no tmpfiles or sysusers rules: the host is never touched; host paths
+under /tmp the lab needs are bound back over its private /tmp). ``deploy/install.sh --prefix``
+installs into the run directory's ``tree/`` with a virtual environment of its own (the project
+pip-installed from the checkout, the third-party packages hard links of this interpreter's);
+the namespace mounts it at ``/opt/palanquin`` and ``/etc/palanquin`` and makes the service user
+``palanquin``, so every unit runs as installed: that user, the prefix's interpreter, the units'
+hardening. Each unit gets one drop-in: ``NetworkNamespacePath=`` of its machine (and, where the
+host's Python lives under a home directory, that directory bound through ``ProtectHome``).
 
-The rehearsal itself (:func:`operate`, run inside the operator's namespace): first step after
+``secure`` (``palanquin rehearse --secure``): section 9 of docs/deploy.md, done here: a lab CA and
+one certificate per machine, a password per service, ``router-secure.json5`` (plus a rule for
+the world host), one client file per service handed to the units by their env files.
+
+The rehearsal itself (:func:`operate`, run inside the operator's namespace; the operator's
+commands and the doctor are the installed ``palanquin`` on their machine): first step after
 ``systemctl start``; ``palanquin doctor`` on r1; the mission from the operator; a watchdog drill
 on one agent (SIGUSR1 stalls its loop: systemd's watchdog must kill and restart it and the
-formation must go on); a latched stop and its release; the run's figures in ``summary.json``,
-every service's journal in ``journal/``, the world's run directory (trace, pictures) in
+formation must drive on), with ``secure`` meanwhile the access-control drills (a robot acting as
+another robot, and as the operator); a latched stop and its release; the plate's arrival. The
+run's figures in ``summary.json`` (:func:`verdict` reads them), ``rehearsal.png``, every
+service's journal in ``journal/``, the world's run directory (trace, plate, pictures) in
 ``world/``.
 
-Needs root, ``ip`` (iproute2), ``unshare``/``nsenter`` (util-linux) and systemd; :func:`preflight`
-says what is missing.
+Needs root, ``ip`` (iproute2), ``unshare``/``nsenter`` (util-linux), ``useradd``, ``openssl`` and
+systemd, run from a virtual environment; :func:`preflight` says what is missing.
 """
 
 from __future__ import annotations
