@@ -4,7 +4,8 @@ systemd, the world's physics behind the Robotino REST APIs, the operator's missi
 drill and a latched stop. Needs root; exits 2 (with the reason) where the machine cannot, 1 when
 a check failed (each one named), 0 when the lab passed.
 
-    sudo palanquin rehearse --out runs/rehearsal
+    sudo palanquin rehearse --out runs/rehearsal            # router.json5: the plain set-up
+    sudo palanquin rehearse --secure --out runs/rehearsal   # TLS, a user per service, access control
 """
 
 from __future__ import annotations
