@@ -79,6 +79,7 @@ DEFAULT_SCHEME = "idmpc"  # a velocity command: what the REST API takes (tests/i
 DEFAULT_DURATION_S = 150.0  # the world's longest run; it ends once the formation has arrived
 ARRIVED_M = 0.03  # arrived: COM within 3 cm of the goal and every robot within 3 cm of its place
 STOP_WITHIN_S = 0.3  # the issue's bound: a latched stop brings every robot to zero within 300 ms
+STOP_ATTEMPTS = 3  # stops until one meets a driving formation (a loaded machine's agents hold at times)
 RECOVERED_STEPS = 3  # after the watchdog drill: every agent's last 3 steps drove (none held its robot)
 SERVICE_USER = "palanquin"  # the units' User= (deploy/*.service), made in the namespace as install.sh does
 # TLS identities of the secure variant: one certificate per machine (docs/deploy.md, section 9); the
@@ -856,10 +857,13 @@ def operate(state_file: Path) -> int:
     heard: list[tuple[float, float, Telemetry]] = []  # (wall, monotonic, telemetry)
 
     def pump(until_s: float) -> None:
+        """Take the telemetry heard so far, each stamped when it arrived (Zenoh's thread stamps it:
+        right also for what arrived while this process waited for a command)."""
         while time.monotonic() < until_s:
             bus.wait([tel], min(until_s, time.monotonic() + 0.1))
-            now_w, now_m = time.time(), time.monotonic()
-            heard.extend((now_w, now_m, r.msg) for r in tel.take() if isinstance(r.msg, Telemetry))
+            offset = time.time() - time.monotonic()
+            heard.extend((r.recv_time_s, r.recv_time_s - offset, r.msg) for r in tel.take()
+                         if isinstance(r.msg, Telemetry))
 
     def wait_until(cond, timeout_s: float) -> bool:
         end = time.monotonic() + timeout_s
@@ -984,19 +988,32 @@ def operate(state_file: Path) -> int:
 
         # the formation recovers: every agent drives again (its last few steps not holding), so
         # the stop below meets moving robots
-        def driving() -> bool:
-            if not back:
-                return False
-            last = {i: [t.stopped for _, m, t in heard if t.robot == i and m > t_back][-RECOVERED_STEPS:]
+        def driving(since: float) -> bool:
+            last = {i: [t.stopped for _, m, t in heard if t.robot == i and m > since][-RECOVERED_STEPS:]
                     for i in range(n)}
             return all(len(v) == RECOVERED_STEPS and not any(v) for v in last.values())
 
-        figures["formation_recovered"] = wait_until(driving, 60.0)
+        def driven_before(t_s: float) -> bool:  # every agent drove (did not hold) just before t_s
+            return all(any(t.robot == i and not t.stopped and t_s - 0.8 <= m < t_s for _, m, t in heard)
+                       for i in range(n))
+
+        figures["formation_recovered"] = back and wait_until(lambda: driving(t_back), 60.0)
         if figures["formation_recovered"]:
             figures["t_recovered_monotonic"] = time.monotonic()
             figures["formation_recovery_s"] = figures["t_recovered_monotonic"] - t_drill
-        # the latched stop and its release (times: when the operator published them)
-        figures["stop_exit"] = operator("stop")
+        # the latched stop and its release (times: when the operator published them). The stop must
+        # meet a driving formation; on a loaded machine the agents may hold their robots at that
+        # instant (a late plan, a stale pose): then the drill did not happen, and it is done again
+        # once the formation drives (at most STOP_ATTEMPTS times; summary: stop_attempts).
+        for attempt in range(1, STOP_ATTEMPTS + 1):
+            figures["stop_exit"], figures["stop_attempts"] = operator("stop"), attempt
+            pump(time.monotonic() + 0.3)  # what the agents said just before it, in hand
+            if attempt == STOP_ATTEMPTS or driven_before(issued.get("stop", float("nan"))):
+                break
+            log.info("stop attempt %d met a held formation: release, wait until it drives, again", attempt)
+            operator("release")
+            t_lifted = issued.get("release", time.monotonic())
+            wait_until(lambda since=t_lifted: driving(since), 30.0)
         figures["resume_while_stopped_exit"] = operator("resume")  # ~2 s: the stop holds meanwhile
         figures["release_exit"] = operator("release")
         t_stop, t_release = issued.get("stop", float("nan")), issued.get("release", float("nan"))
