@@ -10,8 +10,11 @@
   costs that one message and nothing waits behind it. With ``network.max_links`` >= 2 on both
   ends, a plain ``udp/`` link beside a ``tcp/`` one splits the same way (measured:
   tests/latency/test_lossy.py), but only between peers or routers (a client keeps one link) and
-  with a start-up race (declarations sent before the TCP link is up go over UDP and may be
-  lost). With a TCP link alone everything goes over it, as before. BLOCK is never used: it closes the whole
+  only if the TCP link is up first: Zenoh numbers a priority's reliable messages in one sequence
+  across all links and drops a frame that is overtaken, so a link-state or declaration sent over
+  a UDP link that came up first is dropped whenever the TCP link that joins a moment later is the
+  faster path, and a router that lost a peer's link state ignores that peer's declarations for
+  good. With a TCP link alone everything goes over it, as before. BLOCK is never used: it closes the whole
   transport after 5 s of blocking (notes/zenoh.md).
 - Subscriber callbacks run on Zenoh's thread and only copy the payload bytes into the
   subscription's queue and wake the waiting loop; decoding happens in the caller's loop.

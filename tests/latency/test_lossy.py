@@ -44,7 +44,20 @@ def _frame(k: int) -> PoseFrame:
 
 class _Pair:
     """A router listening on tcp and udp; two sessions ("clients" here), each linked to it only
-    through its own TCP and UDP relay."""
+    through its own TCP and UDP relay.
+
+    Each UDP relay starts forwarding only once its client's TCP link is up. Zenoh numbers the
+    reliable messages of one priority in a single sequence across all links of a transport and
+    its receiver drops any frame whose number is not the next (no reordering across links). When
+    the UDP link came up first, the first link-state message went over it, the next one over the
+    TCP link that joined a moment later, and whenever UDP was the slower path (the relay's thread
+    on a loaded host) the later one overtook it and the first was dropped ("Frame with invalid SN
+    dropped", then "Received LinkState ... with unknown link mapping 0" in Zenoh's log). Link
+    state is sent only on change, so the router never learnt that peer and dropped all its
+    declarations ("unknown routing context"): a subscription that never reached the publisher,
+    in about 1 run in 10 with one core busy. With TCP first, every reliable message goes over
+    TCP from the start and only best-effort ones ever take the UDP link.
+    """
 
     def __init__(self, hot_reliability: str) -> None:
         tcp, udp = f"tcp/127.0.0.1:{_port()}", f"udp/127.0.0.1:{_port()}"
@@ -52,14 +65,19 @@ class _Pair:
         self.router = ZenohBus.open(NetworkConfig(mode="router", listen=(tcp, udp)), dec, mode="router")
         self.relays = []
         self.clients = []
-        for _ in range(2):
+        for i in range(2):
             t = TcpRelay(("127.0.0.1", int(tcp.rsplit(":", 1)[1]))).start()
-            u = UdpRelay(("127.0.0.1", int(udp.rsplit(":", 1)[1]))).start()
+            u = UdpRelay(("127.0.0.1", int(udp.rsplit(":", 1)[1])))  # bound, not yet forwarding
             self.relays.append((t, u))
             # a router, as the sweep's agents: a Zenoh client keeps one link only
             net = NetworkConfig(mode="router", connect=(t.endpoint, u.endpoint), listen=("tcp/127.0.0.1:0",),
                                 hot_reliability=hot_reliability)
             self.clients.append(ZenohBus.open(net, dec))
+            deadline = self.clients[i].now_s() + 10.0
+            while "tcp" not in self.links(i) and self.clients[i].now_s() < deadline:
+                _PACE.wait(0.005)
+            assert "tcp" in self.links(i), f"client {i}: no TCP link within 10 s ({self.links(i)})"
+            u.start()  # the handshake datagrams waiting in its socket go on now
 
     def links(self, i: int) -> list[str]:
         return sorted(str(link.src).split("/")[0] for link in self.clients[i].session.info.links())
@@ -82,19 +100,11 @@ def _deliver(pair: _Pair, publish, key: str, count: int, timeout_s: float = 10.0
     sub = pair.clients[1].subscribe(key, depth=4 * count)
     got = 0
     deadline = pair.clients[1].now_s() + 10.0
-    redeclare = pair.clients[1].now_s() + 3.0
     # the subscription must be known to the publisher's side before the counted messages
     while got == 0 and pair.clients[1].now_s() < deadline:
         publish(_WARM)
         pair.clients[1].wait([sub], pair.clients[1].now_s() + 0.05)
         got = len(sub.take())
-        if got == 0 and pair.clients[1].now_s() > redeclare:
-            # Seen about once in three runs on the loaded host after the rebase onto main: the
-            # declaration never reached the publisher (cause not established; the TCP + UDP pair
-            # has a start-up race, docs/results.md "Lossy links"). Declare it once more.
-            sub.close()
-            sub = pair.clients[1].subscribe(key, depth=4 * count)
-            redeclare = deadline
     assert got > 0, (f"the subscriber never received a warm-up message; links {pair.links(0)} "
                      f"{pair.links(1)}, relay bytes {[(_bytes(t), _bytes(u)) for t, u in pair.relays]}, "
                      f"rejected {pair.clients[1].stats.rejected}")
@@ -129,9 +139,6 @@ def test_both_links_are_up_with_max_links_two(pair):
         assert pair.links(i) == ["tcp", "udp"]
 
 
-@pytest.mark.xfail(strict=False, reason="intermittent (about 1 run in 3 in the full suite): the warm-up "
-                   "message over the two-link session sometimes never arrives; cause not established "
-                   "(issue 16 stays open). Runs every time; a pass shows as XPASS.")
 def test_best_effort_hot_keys_go_over_udp_only_and_reliable_keys_over_tcp_only(pair):
     count = 100
     bus = pair.clients[0]
