@@ -31,6 +31,7 @@ at exit.
 from __future__ import annotations
 
 import json
+import logging
 import threading
 import time
 from collections.abc import Sequence
@@ -41,6 +42,8 @@ from contract import keys
 from contract.bus import AliveWatch, Bus, Latch, Subscription, Token
 from contract.config.network import RELIABILITIES, NetworkConfig
 from contract.wire import HOT_TYPES, Decoder, MsgType
+
+log = logging.getLogger(__name__)
 
 
 def zenoh_config(
@@ -286,4 +289,10 @@ class ZenohBus(Bus):
             pub.undeclare()
         self._publishers.clear()
         if self.owns_session:
-            self.session.close()
+            try:
+                self.session.close()
+            except zenoh.ZError as exc:
+                # Seen when the router had gone (2 of 20 agents at the end of the real-time plate
+                # runs over the mixed UDP link): "close operation timed out!" after Zenoh's 10 s.
+                # The session is torn down either way; a service must still exit cleanly.
+                log.warning("closing the Zenoh session: %s", exc)
