@@ -45,3 +45,28 @@ def test_the_links_lost_datagrams_and_the_candidates_stood_in(run):
     sent = sum(r[d]["chunks"] for r in relays for d in ("up", "down"))
     assert 0.01 < lost / sent < 0.15
     assert run["candidates_used"] > 0  # what was lost, the shifted candidates stood in for
+
+
+def test_shape_error_is_the_brute_force_best_scale_distance():
+    """The plate figure's shape error (palanquin/latency/plate.py) against a grid search over the
+    scale: the least-squares scale's largest distance is never worse than the grid's by more than
+    the grid's step could explain, and a formation moved and scaled exactly has none."""
+    import numpy as np
+
+    from palanquin.latency.plate import shape_error_m
+
+    rng = np.random.default_rng(5)
+    offsets = rng.normal(size=(5, 2))
+    offsets -= offsets.mean(axis=0)
+    scale = rng.uniform(0.3, 1.5, size=40)
+    exact = rng.normal(size=(40, 1, 2)) + scale[:, None, None] * offsets[None]
+    assert np.allclose(shape_error_m(exact, offsets), 0.0, atol=1e-12)
+    noisy = exact + rng.normal(scale=0.05, size=exact.shape)
+    got = shape_error_m(noisy, offsets)
+    rel = noisy - noisy.mean(axis=1, keepdims=True)
+    grid = np.linspace(0.0, 2.0, 4001)
+    # least squares minimises the sum of squares, the grid here the same sum: same scale, same max
+    ss = ((rel[:, None] - grid[None, :, None, None] * offsets[None, None]) ** 2).sum(axis=(2, 3))
+    best = grid[np.argmin(ss, axis=1)]
+    brute = np.linalg.norm(rel - best[:, None, None] * offsets[None], axis=2).max(axis=1)
+    assert np.allclose(got, brute, atol=2e-3 * np.abs(offsets).max())
