@@ -292,7 +292,7 @@ class ZenohBus(Bus):
             try:
                 self.session.close()
             except zenoh.ZError as exc:
-                # Seen when the router had gone (2 of 20 agents at the end of the real-time plate
+                # Seen when the router had gone (2 of 30 agents at the end of the real-time plate
                 # runs over the mixed UDP link): "close operation timed out!" after Zenoh's 10 s.
                 # The session is torn down either way; a service must still exit cleanly.
                 log.warning("closing the Zenoh session: %s", exc)
