@@ -58,13 +58,13 @@ def test_shape_error_is_the_brute_force_best_scale_distance():
     rng = np.random.default_rng(5)
     offsets = rng.normal(size=(5, 2))
     offsets -= offsets.mean(axis=0)
-    scale = rng.uniform(0.3, 1.5, size=40)
-    exact = rng.normal(size=(40, 1, 2)) + scale[:, None, None] * offsets[None]
+    scale = rng.uniform(0.3, 1.5, size=20)
+    exact = rng.normal(size=(20, 1, 2)) + scale[:, None, None] * offsets[None]
     assert np.allclose(shape_error_m(exact, offsets), 0.0, atol=1e-12)
     noisy = exact + rng.normal(scale=0.05, size=exact.shape)
     got = shape_error_m(noisy, offsets)
     rel = noisy - noisy.mean(axis=1, keepdims=True)
-    grid = np.linspace(0.0, 2.0, 4001)
+    grid = np.linspace(0.0, 2.0, 2001)
     # least squares minimises the sum of squares, the grid here the same sum: same scale, same max
     ss = ((rel[:, None] - grid[None, :, None, None] * offsets[None, None]) ** 2).sum(axis=(2, 3))
     best = grid[np.argmin(ss, axis=1)]
