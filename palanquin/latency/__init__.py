@@ -8,6 +8,8 @@
 - :mod:`palanquin.latency.report` — results.csv, summary.json, pictures, shortest-T_s statements.
 - :mod:`palanquin.latency.sweep` — the swarm run for every combination of scheme, T_s, delay,
   jitter and loss.
+- :mod:`palanquin.latency.plate` — full plate_transport runs through lossy links against the
+  loss-free ones (docs/results.md, "Lossy links").
 
 docs/latency.md describes the tool, the relay's model and the CSV columns.
 """
