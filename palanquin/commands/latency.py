@@ -129,8 +129,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     help="mean loss-run lengths [packets] (Gilbert-Elliott; 0: independent losses)")
     sw.add_argument("--outage-s", type=NumberList(ge=0.0, le=60.0), default="0",
                     help="outage lengths of one robot's link [s] (0: none)")
-    sw.add_argument("--transport", default="tcp", help="tcp, udp or both (comma-separated): udp adds a UDP "
-                    "link beside the TCP one, so the hot keys travel best-effort over UDP")
+    sw.add_argument("--transport", default="tcp", help="tcp, udp or both (comma-separated): tcp is a TCP "
+                    "link per agent; udp the mixed-reliability link (one QUIC connection over UDP: "
+                    "the hot keys best-effort as datagrams, the rest reliable on a stream)")
     sw.add_argument("--condition", action="append", metavar="D,J,P,L,O",
                     help="exactly this network condition: delay ms, jitter ms, loss, burst length, outage s "
                     "(repeatable; replaces the product of --delay-ms, --jitter-ms, --loss, --burst-len "
