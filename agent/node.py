@@ -24,7 +24,13 @@ frame itself before anyone solves.
 
 Safety: the robot is held at zero velocity while the newest pose is older than
 ``network.pose_max_age_s`` (real time only), while a neighbour's liveliness token is absent,
-while no mission has arrived, and while the operator has paused or stopped the formation.
+while a present neighbour's agent has commanded none of the steps of the last
+``network.neighbour_silence_s`` (real time only: a stalled agent keeps its token for the link
+lease, seconds in which its robot is stopped by its drive watchdog while its last plan says it
+moves on), while the fleet is driven by ``palanquin drive`` and a robot's driver token is absent
+(once any driver's token has been seen, every robot's is needed: a robot without its driver
+does not move), while no mission has arrived, and while the operator has paused or stopped the
+formation.
 
 The operator's mission and run state (``palanquin/<fleet>/operator/mission|mode``) are latched:
 the node holds them (:meth:`contract.bus.Bus.latch`) and answers queries for them, and asks for
@@ -139,6 +145,16 @@ class AgentNode:
         self.iterates = {j: bus.subscribe(keys.iterate(name, rid), depth=8 * self.iterations)
                          for j, rid in others} if self.scheme == "idmpc" else {}
         self.alive = bus.watch_alive(keys.alive(name, "agent", "*"))
+        # Who is stepping (real time): each neighbour's newest command (a present agent that
+        # commands nothing has stalled); in a fleet driven by `palanquin drive`, every driver token.
+        self.commands = {} if lockstep else {j: bus.subscribe(keys.cmd(name, rid), latest_only=True)
+                                             for j, rid in others}
+        self._agent_key = {j: keys.alive(name, "agent", rid) for j, rid in others}
+        self._commanded: dict[int, int | None] = dict.fromkeys(self._agent_key)  # newest k, by robot
+        self._k_prev: int | None = None  # the step this agent did before the current one
+        self.drivers = bus.watch_alive(keys.alive(name, "driver", "*"))
+        self._driver_keys = {keys.alive(name, "driver", rid) for rid in fleet.ids}
+        self.driven = False  # a driver's token has been seen: every robot's driver is needed
         self.nav_cfg = fleet.navigation
         self.references = bus.subscribe(keys.reference(name), depth=16)
         self.is_navigator = self.nav_cfg is not None and fleet.index(self.nav_cfg.mapper) == self.index
@@ -169,6 +185,7 @@ class AgentNode:
         self.gate = FrameGate(self.ts_s, self.window)
         self._k_now = 0  # the step being done: the reference of the acceptance windows
         self.stop_reason = "starting"  # why the robot is held (when it is)
+        self._silent = 0  # present neighbours found silent at the last check
         self._new_core()
 
     def _new_core(self) -> None:
@@ -214,6 +231,8 @@ class AgentNode:
     def _new_epoch(self) -> None:
         """The pose source restarted: nothing held from before may steer a step."""
         self._new_core()
+        self._commanded = dict.fromkeys(self._commanded)  # steps of the old count say nothing now
+        self._k_prev = None
         self._refs.clear()
         self._last_ref = None
         self._scan_held.clear()
@@ -302,6 +321,40 @@ class AgentNode:
     def formation_complete(self) -> bool:
         """Every robot's agent token is present."""
         return self._peer_keys <= set(self.alive.alive())
+
+    def drivers_present(self) -> bool:
+        """Every robot's driver token is present, if the fleet is driven by ``palanquin drive``
+        (any driver's token seen so far says it is); True for a fleet without drivers."""
+        present = set(self.drivers.alive())
+        self.driven |= bool(present & self._driver_keys)
+        return not self.driven or self._driver_keys <= present
+
+    def silent_neighbours(self, k: int) -> list[int]:
+        """The present robots whose agent has commanded none of the steps this agent did in the
+        last ``network.neighbour_silence_s`` before step ``k``.
+
+        Robot j is silent when the newest step it commanded, k_j, is older than the step this
+        agent did last, k_prev, and (k - k_j) T_s > neighbour_silence_s. A robot that (re)appears
+        (its token) or a new pose epoch counts as having commanded the current step; a gap in
+        the pose frames (everyone waited) makes nobody silent, since k_j = k_prev then.
+        """
+        for j, sub in self.commands.items():
+            got = sub.latest()
+            if got is not None and isinstance(got.msg, Command) and got.msg.robot == j:
+                self._commanded[j] = got.msg.k  # the newest to arrive (a restarted count goes back)
+        present = set(self.alive.alive())
+        limit = self.fleet.network.neighbour_silence_s
+        silent = []
+        for j, key in self._agent_key.items():
+            if key not in present:
+                self._commanded[j] = None  # liveliness covers it; when it is back it starts afresh
+                continue
+            if self._commanded[j] is None:
+                self._commanded[j] = k
+            k_j = self._commanded[j]
+            if self._k_prev is not None and k_j < self._k_prev and (k - k_j) * self.ts_s > limit + 1e-9:
+                silent.append(j)
+        return silent
 
     def reference(self) -> Reference:
         """The COM setpoint of the mission (its last waypoint) and the fleet's offsets."""
@@ -581,6 +634,10 @@ class AgentNode:
 
     def _stop_reason(self, frame: PoseFrame, wall_now_s: float) -> str:
         self.take_operator()
+        silent: list[int] = []
+        if not self.lockstep:  # every step, whatever else holds the robot: the commands are taken
+            silent, self._k_prev = self.silent_neighbours(frame.k), frame.k
+        self._silent = len(silent)
         if self.run_state is RunState.STOPPED:
             return "stopped by the operator"
         if self.run_state is RunState.PAUSED:
@@ -589,6 +646,11 @@ class AgentNode:
             return "no mission path"
         if not self.formation_complete():
             return "formation incomplete"
+        if not self.drivers_present():
+            return "a robot's driver is gone"
+        if silent:
+            return "no command from " + ", ".join(self.fleet.ids[j] for j in silent) + " for " \
+                f"{self.fleet.network.neighbour_silence_s:g} s"
         if not frame.seen.all():
             return "a robot is not localized"
         if not self.lockstep and wall_now_s - frame.capture_time_s > self.fleet.network.pose_max_age_s:
@@ -614,7 +676,7 @@ class AgentNode:
         plans, iterates and commands for the CPU and the network.
         """
         c = self.counters
-        missing = len(self._peer_keys - set(self.alive.alive()))
+        missing = len(self._peer_keys - set(self.alive.alive())) + self._silent
         self._telemetry_held = (
             self._deadline(t_start, 1.0),  # None in lockstep
             Telemetry(
@@ -659,6 +721,9 @@ class AgentNode:
                   *self.scans.values()):
             s.close()
         self.alive.close()
+        for sub in self.commands.values():
+            sub.close()
+        self.drivers.close()
 
 
 class _ResidentMemory:

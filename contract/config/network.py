@@ -56,6 +56,10 @@ class NetworkConfig:
     connect: tuple[str, ...] = ()  # Zenoh endpoints this service connects to
     multicast_scouting: bool = False  # off: Wi-Fi multicast is unreliable, endpoints are explicit
     pose_max_age_s: float = 0.5  # stop when the newest pose is older (2.5 T_s at 0.2 s)
+    neighbour_silence_s: float = 1.0  # [s] hold the formation when a present robot's agent has sent
+    #   no command for this long (> T_s): its robot is stopped by its drive watchdog and its last plan
+    #   no longer says where it goes; a stalled agent's liveliness token lasts the link lease (lease_s,
+    #   3 s), a slow one's commands come back within a round trip (0.6 s over a 250 ms relay)
     slot_fraction: float = 0.8  # share of T_s the whole step may use before its deadline
     lockstep_timeout_s: float = 5.0  # lockstep: give up waiting for a message after this
     namespace: str = ""  # Zenoh namespace prefixed to every key of the session ('' = none)
@@ -86,6 +90,7 @@ def parse_network(s: Section) -> NetworkConfig:
         connect=tuple(s.items("connect", [], max_len=ENDPOINTS_MAX)),
         multicast_scouting=s.boolean("multicast_scouting", d.multicast_scouting),
         pose_max_age_s=s.number("pose_max_age_s", d.pose_max_age_s, gt=0.0, le=60.0),  # a minute-old pose
+        neighbour_silence_s=s.number("neighbour_silence_s", d.neighbour_silence_s, gt=0.0, le=60.0),
         slot_fraction=s.number("slot_fraction", d.slot_fraction, gt=0.0, le=1.0),
         lockstep_timeout_s=s.number("lockstep_timeout_s", d.lockstep_timeout_s, gt=0.0, le=3600.0),
         namespace=s.string("namespace") if s.has("namespace") else d.namespace,

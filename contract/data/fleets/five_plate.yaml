@@ -41,3 +41,4 @@ controller:
     velocity_max_m_s: 0.2      # [m/s] IDMPC: |δ|_inf bound, < v_max
 network:
   step_window: 10          # [steps] neighbours' plans, iterates, references within 2 s of our k
+  neighbour_silence_s: 1.0 # [s] no command from a present robot's agent this long: hold (> T_s)
