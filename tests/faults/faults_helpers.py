@@ -5,6 +5,7 @@ telemetry and commands so that conditions can be awaited with deadlines."""
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import signal
@@ -16,10 +17,12 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 from contract import keys
 from contract.config.fleet import FleetConfig
 from contract.config.network import NetworkConfig
-from contract.messages import Command, Telemetry
+from contract.messages import Command, PoseFrame, Telemetry
 from contract.wire import Decoder
 from contract.zenoh_bus import ZenohBus
 
@@ -113,20 +116,24 @@ class Children:
 
 
 class Listener:
-    """Our own Zenoh session on the swarm: every robot's telemetry and commands, by robot index."""
+    """Our own Zenoh session on the swarm: every robot's telemetry and commands, by robot index,
+    and the pose frames' step k (times on ``time.monotonic``)."""
 
     def __init__(self, fleet: FleetConfig, connect: str) -> None:
         net = NetworkConfig()
         self.fleet = fleet
+        self.n = fleet.n
         self.bus = ZenohBus.open(net, Decoder.for_fleet(fleet), listen=["tcp/127.0.0.1:0"], connect=[connect])
         self.tele_sub = self.bus.subscribe(keys.telemetry(fleet.name, "*"), depth=4096)
         self.cmd_sub = self.bus.subscribe(keys.cmd(fleet.name, "*"), depth=4096)
+        self.pose_sub = self.bus.subscribe(keys.pose(fleet.name), depth=4096)
         self.telemetry: list[list[tuple[float, Telemetry]]] = [[] for _ in range(fleet.n)]
         self.commands: list[list[tuple[float, Command]]] = [[] for _ in range(fleet.n)]
+        self.frames: list[tuple[float, int]] = []  # (arrival, k) of every pose frame
 
     def pump(self, max_wait_s: float = 0.1) -> None:
         """Take what has arrived (waiting up to ``max_wait_s`` for something)."""
-        self.bus.wait([self.tele_sub, self.cmd_sub], self.bus.now_s() + max_wait_s)
+        self.bus.wait([self.tele_sub, self.cmd_sub, self.pose_sub], self.bus.now_s() + max_wait_s)
         now = time.monotonic()
         for r in self.tele_sub.take():
             if isinstance(r.msg, Telemetry) and 0 <= r.msg.robot < self.fleet.n:
@@ -134,9 +141,67 @@ class Listener:
         for r in self.cmd_sub.take():
             if isinstance(r.msg, Command) and 0 <= r.msg.robot < self.fleet.n:
                 self.commands[r.msg.robot].append((now, r.msg))
+        for r in self.pose_sub.take():
+            if isinstance(r.msg, PoseFrame):
+                self.frames.append((now, r.msg.k))
 
     def last(self, i: int) -> Telemetry | None:
         return self.telemetry[i][-1][1] if self.telemetry[i] else None
+
+    def k_now(self) -> int:
+        """The newest step k any robot has reported (the current pose source's count)."""
+        return max(m.k for m in (self.last(i) for i in range(self.n)) if m is not None)
+
+    def frame_k_at(self, t_s: float) -> int:
+        """The step k of the newest pose frame that had arrived by ``t_s``."""
+        return max(k for t, k in self.frames if t <= t_s)
+
+    def running_since(self, t_s: float, robots=None) -> float | None:
+        """When every robot (of ``robots``) had sent a not-stopped telemetry after ``t_s`` (the
+        latest of their first ones), or None."""
+        firsts = []
+        for i in range(self.n) if robots is None else robots:
+            t = next((t for t, m in self.telemetry[i] if t >= t_s and not m.stopped), None)
+            if t is None:
+                return None
+            firsts.append(t)
+        return max(firsts)
+
+    def stopped_since(self, t_s: float, robots) -> float | None:
+        """When every robot of ``robots`` had sent a stopped telemetry after ``t_s``, or None."""
+        firsts = []
+        for i in robots:
+            t = next((t for t, m in self.telemetry[i] if t >= t_s and m.stopped), None)
+            if t is None:
+                return None
+            firsts.append(t)
+        return max(firsts)
+
+    def zero_since(self, t_s: float, robots) -> float | None:
+        """When every robot of ``robots`` had commanded zero after ``t_s``, from then on."""
+        firsts = []
+        for i in robots:
+            cmds = [(t, c) for t, c in self.commands[i] if t >= t_s]
+            t_zero = None
+            for t, c in cmds:
+                zero = not np.any(c.velocity) and not np.any(c.force)
+                if zero and t_zero is None:
+                    t_zero = t
+                elif not zero:
+                    t_zero = None
+            if t_zero is None:
+                return None
+            firsts.append(t_zero)
+        return max(firsts)
+
+    def await_running(self, t_s: float, timeout_s: float, what: str, robots=None) -> float:
+        wait_for(lambda: self.running_since(t_s, robots) is not None, timeout_s, what, poll=self.pump)
+        return self.running_since(t_s, robots)
+
+    def run_for(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.pump()
 
     def since(self, i: int, t_s: float) -> list[Telemetry]:
         return [m for t, m in self.telemetry[i] if t >= t_s]
@@ -146,6 +211,40 @@ class Listener:
 
     def close(self) -> None:
         self.bus.close()
+
+
+def read_trace(path: Path) -> tuple[dict[int, float], dict[int, np.ndarray], dict[int, np.ndarray]]:
+    """Per step k of a run's trace.csv: ||COM - reference|| [m], the robots' velocities (N, 2)
+    [m/s] and positions (N, 2) [m]."""
+    err: dict[int, float] = {}
+    vel: dict[int, list] = {}
+    pos: dict[int, list] = {}
+    with path.open() as fh:
+        for row in csv.DictReader(fh):
+            k = int(row["k"])
+            err[k] = float(
+                np.hypot(float(row["com_x"]) - float(row["ref_x"]), float(row["com_y"]) - float(row["ref_y"]))
+            )
+            vel.setdefault(k, []).append((float(row["vx"]), float(row["vy"])))
+            pos.setdefault(k, []).append((float(row["x"]), float(row["y"])))
+    return err, {k: np.array(v) for k, v in vel.items()}, {k: np.array(p) for k, p in pos.items()}
+
+
+def gaps_m(pos: dict[int, np.ndarray], diameter_m: float) -> dict[int, float]:
+    """The smallest rim-to-rim gap between two robots per step k [m] (< 0: overlapping)."""
+    out = {}
+    for k, p in pos.items():
+        d = np.linalg.norm(p[:, None] - p[None], axis=2) + np.where(np.eye(len(p), dtype=bool), np.inf, 0.0)
+        out[k] = float(d.min() - diameter_m)
+    return out
+
+
+def phase_gaps(rows: list[dict], gaps: dict[int, float]) -> None:
+    """Each row's smallest gap [m] over its steps, from its ``k_from`` to the next row's (in place)."""
+    starts = [r["k_from"] for r in rows] + [max(gaps) + 1]
+    for row, k0, k1 in zip(rows, starts, starts[1:], strict=False):
+        inside = [g for k, g in gaps.items() if k0 <= k < max(k1, k0 + 1)]
+        row["min_gap_m"] = round(min(inside), 3) if inside else None
 
 
 def write_zenoh_peer_file(path: Path, connect: list[str]) -> Path:

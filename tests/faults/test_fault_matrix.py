@@ -1,32 +1,36 @@
 """The fault matrix over real processes: one scripted run per scheme, every fault at its instant.
 
 ``palanquin sim`` and four ``palanquin agent`` processes in real time (T_s = 0.2 s) on real Zenoh
-sessions on 127.0.0.1; the agents are started from the fleet file (``--config``), as on the
-robots, so they outlive a simulator. Our own Zenoh session (:class:`Listener`) watches every
-robot's telemetry and commands and is also the hostile participant. The script:
+sessions on 127.0.0.1; r1, r2 and r4 are started from the fleet file (``--config``), as on the
+robots, so they outlive a simulator; r3 the way ``palanquin swarm`` starts agents
+(``--scenario``), so it ends with the simulator. Our own Zenoh session (:class:`Listener`)
+watches every robot's telemetry and commands and is also the hostile participant. The script:
 
-1. **simulator killed** (SIGKILL) mid-run: every agent commands zero within the pose age
-   limit; the killed run's directory holds a readable trace up to the crash and a summary
-   marked incomplete;
+1. **simulator killed** (SIGKILL) mid-run: every agent from the fleet file commands zero within
+   the pose age limit, r3 ends (exit code 0); the killed run's directory holds a readable trace
+   up to the crash and a summary marked incomplete;
 2. **simulator restarted** (a new process on the same endpoint, its k counting from 0 again:
-   a restarted pose source): the formation runs again after one frame of the new source;
+   a restarted pose source; r3 started again): the formation runs again after one frame of the
+   new source;
 3. **one pose frame with k = 10^9**, **one plan (SDMPC) / iterate (IDMPC) with k = 10^9** on
    r1's key, **forged commands** on r1's key naming r3: the formation keeps running (at most
    a step lost), the simulator drops and counts the forged commands;
-4. **agent killed** (SIGKILL r2): the others stop within a step or two, r2's robot is stopped
-   by the drive watchdog (it does not keep its last force); **agent restarted**: everyone runs
-   again, no collision;
-5. **agent stalled** 5 s (SIGSTOP, SIGCONT r3: its link lease expires): it survives, rejoins,
-   everyone runs again.
+4. **agent killed** (SIGKILL r2): the others hold within a step or two (its liveliness token
+   goes; zero velocity and force from then on), r2's robot is stopped by the drive watchdog (it
+   does not keep its last force); **agent restarted**: everyone runs again;
+5. **agent stalled** 5 s (SIGSTOP, SIGCONT r3): the others hold once it has commanded nothing
+   for ``network.neighbour_silence_s`` (its token stays for the 3 s link lease, and until this
+   rule they drove on its stale plan for all of it: the robot-robot collision of 1 in 4 runs);
+   it survives its lease expiry, though it then sees the simulator's token gone, and rejoins.
 
 The run then ends normally: no collision, every rejected input counted by reason in
-summary.json, the COM error converging again. What was measured is written to
-``fault_matrix.json`` (the table in docs/results.md, section Faults, is from that file).
+summary.json, the goal reached, r3 ending with the simulator. What was measured, with the
+smallest robot-robot gap of each phase, is written to ``fault_matrix.json`` (the table in
+docs/results.md, section Faults, is from that file).
 """
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import signal
@@ -35,7 +39,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from faults_helpers import Children, Listener, free_port, port_open, wait_for
+from faults_helpers import (
+    Children,
+    Listener,
+    free_port,
+    gaps_m,
+    phase_gaps,
+    port_open,
+    read_trace,
+    wait_for,
+)
 
 from contract import keys
 from contract.config.loader import builtin_dir
@@ -63,16 +76,8 @@ def _fleet_file() -> Path:
 
 def _trace(path: Path) -> tuple[dict[int, float], dict[int, np.ndarray]]:
     """||COM - reference|| and the robots' velocities (N, 2) per step k of a trace.csv."""
-    err: dict[int, float] = {}
-    vel: dict[int, list] = {}
-    with path.open() as fh:
-        for row in csv.DictReader(fh):
-            k = int(row["k"])
-            err[k] = float(
-                np.hypot(float(row["com_x"]) - float(row["ref_x"]), float(row["com_y"]) - float(row["ref_y"]))
-            )
-            vel.setdefault(k, []).append((float(row["vx"]), float(row["vy"])))
-    return err, {k: np.array(v) for k, v in vel.items()}
+    err, vel, _ = read_trace(path)
+    return err, vel
 
 
 class Script:
@@ -108,12 +113,14 @@ class Script:
         assert sim.alive(), self.children.logs()
         return sim
 
-    def agent(self, rid: str, name: str | None = None):
+    def agent(self, rid: str, name: str | None = None, swarm_way: bool = False):
+        """An agent from the fleet file (as on a robot: it outlives a simulator), or the way
+        ``palanquin swarm`` starts one (``--scenario``: it exits when the simulator's token goes)."""
+        source = ["--scenario", SCENARIO] if swarm_way else ["--config", str(_fleet_file())]
         child = self.children.start(
             name or f"agent-{rid}",
             "agent",
-            "--config",
-            str(_fleet_file()),
+            *source,
             *_scheme_args(self.scheme),
             "--robot",
             rid,
@@ -125,55 +132,27 @@ class Script:
         self.agents[rid] = child
         return child
 
-    # -- what the listener saw ------------------------------------------------------------------
+    # -- what the listener saw (faults_helpers.Listener) -------------------------------------
     def pump(self) -> None:
         self.listener.pump()
 
+    def k_now(self) -> int:
+        return self.listener.k_now()
+
     def running_since(self, t_s: float, robots=None) -> float | None:
-        """When every robot (of ``robots``) had sent a not-stopped telemetry after ``t_s`` (the
-        latest of their first ones), or None."""
-        firsts = []
-        for i in range(self.n) if robots is None else robots:
-            t = next((t for t, m in self.listener.telemetry[i] if t >= t_s and not m.stopped), None)
-            if t is None:
-                return None
-            firsts.append(t)
-        return max(firsts)
+        return self.listener.running_since(t_s, robots)
 
     def stopped_since(self, t_s: float, robots) -> float | None:
-        firsts = []
-        for i in robots:
-            t = next((t for t, m in self.listener.telemetry[i] if t >= t_s and m.stopped), None)
-            if t is None:
-                return None
-            firsts.append(t)
-        return max(firsts)
+        return self.listener.stopped_since(t_s, robots)
 
     def zero_since(self, t_s: float, robots) -> float | None:
-        """When every robot of ``robots`` had commanded zero after ``t_s``, from then on."""
-        firsts = []
-        for i in robots:
-            cmds = [(t, c) for t, c in self.listener.commands[i] if t >= t_s]
-            t_zero = None
-            for t, c in cmds:
-                zero = not np.any(c.velocity) and not np.any(c.force)
-                if zero and t_zero is None:
-                    t_zero = t
-                elif not zero:
-                    t_zero = None
-            if t_zero is None:
-                return None
-            firsts.append(t_zero)
-        return max(firsts)
+        return self.listener.zero_since(t_s, robots)
 
     def await_running(self, t_s: float, timeout_s: float, what: str, robots=None) -> float:
-        wait_for(lambda: self.running_since(t_s, robots) is not None, timeout_s, what, poll=self.pump)
-        return self.running_since(t_s, robots)
+        return self.listener.await_running(t_s, timeout_s, what, robots)
 
     def run_for(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.pump()
+        self.listener.run_for(seconds)
 
     def candidates(self) -> list[int]:
         return [self.listener.last(i).candidates_used for i in range(self.n)]
@@ -190,21 +169,25 @@ def _run_script(children: Children, tmp_path: Path, scheme: str) -> list[dict]:
     s.listener = Listener(fleet, s.endpoint)
     try:
         for rid in fleet.ids:
-            s.agent(rid)
+            s.agent(rid, swarm_way=rid == "r3")
         s.await_running(0.0, 40, "every agent runs its MPC")
         s.run_for(1.0)
 
-        # 1. The simulator killed mid-run.
-        t = time.monotonic()
+        # 1. The simulator killed mid-run: the agents from the fleet file command zero, the one
+        #    started the swarm's way (r3) ends, exit code 0.
+        staying = [i for i in range(n) if fleet.ids[i] != "r3"]
+        t, k_from = time.monotonic(), s.k_now()
         sim1.kill_group(signal.SIGKILL)
         wait_for(
-            lambda: s.zero_since(t, range(n)) is not None and time.monotonic() - t > 1.5,
+            lambda: s.zero_since(t, staying) is not None and time.monotonic() - t > 1.5,
             10,
             "every agent commands zero after the simulator is killed",
             poll=s.pump,
         )
-        t_zero = s.zero_since(t, range(n)) - t
+        t_zero = s.zero_since(t, staying) - t
         assert t_zero < 1.5, t_zero
+        wait_for(lambda: not s.agents["r3"].alive(), 10, "r3 (started the swarm's way) ends with the sim")
+        assert s.agents["r3"].proc.returncode == 0, s.children.logs()
         partial = json.loads((out1 / "summary.json").read_text())
         err1, _ = _trace(out1 / "trace.csv")
         assert partial["complete"] is False and len(err1) >= 5, partial
@@ -213,11 +196,13 @@ def _run_script(children: Children, tmp_path: Path, scheme: str) -> list[dict]:
             stopped_s=round(t_zero, 2),
             resumed_s=None,
             evidence=f"trace.csv readable to k={max(err1)}, summary complete=false",
+            k_from=k_from,
         )
 
-        # 2. ... and restarted: a new pose source counting k from 0.
+        # 2. ... and restarted: a new pose source counting k from 0 (and r3 again, as a swarm would).
         t = time.monotonic()
         s.sim("sim-2", out2, duration_s=23.0)
+        s.agent("r3", "agent-r3-restarted", swarm_way=True)
         t_run = s.await_running(t, 30, "the formation runs on the restarted simulator")
         # The first step each agent ran on the new source: frame 0 is held (a possible new
         # epoch), frame 1 confirms it. Later than that would mean frames of the new source
@@ -231,6 +216,7 @@ def _run_script(children: Children, tmp_path: Path, scheme: str) -> list[dict]:
             stopped_s=None,
             resumed_s=round(t_run - t, 2),
             first_running_k=first_k,
+            k_from=0,
         )
         s.run_for(1.0)
 
@@ -247,7 +233,7 @@ def _run_script(children: Children, tmp_path: Path, scheme: str) -> list[dict]:
             np.ones(n, dtype=bool),
         )
         cand0 = s.candidates()
-        t = time.monotonic()
+        t, k_from = time.monotonic(), s.k_now()
         s.listener.bus.publish(keys.pose(name), frame)
         if scheme == "sdmpc":
             s.listener.bus.publish(
@@ -278,51 +264,77 @@ def _run_script(children: Children, tmp_path: Path, scheme: str) -> list[dict]:
             stopped_s=None,
             resumed_s=None,
             candidates=max(extra),
+            k_from=k_from,
         )
 
         # 4. An agent killed, then restarted.
         victim = fleet.index("r2")
         others = [i for i in range(n) if i != victim]
-        t = time.monotonic()
+        t, k_from = time.monotonic(), s.k_now()
         s.agents["r2"].kill_group(signal.SIGKILL)
         wait_for(lambda: s.stopped_since(t, others) is not None, 10, "the others stop", poll=s.pump)
         t_stop = s.stopped_since(t, others) - t
         s.run_for(1.0)
+        # Held, by liveliness: stopped telemetry naming a missing neighbour, zero velocity and
+        # zero force, from the first held step on while r2 is away.
+        for i in others:
+            tele = s.listener.since(i, t)
+            k_held = next(m.k for m in tele if m.stopped)
+            held = [m for m in tele if m.k >= k_held]
+            assert len(held) >= 3 and all(m.stopped and m.neighbours_missing >= 1 for m in held), (i, held)
+            cmds = [c for c in s.listener.commands_since(i, t) if c.k >= k_held]
+            assert cmds and all(not np.any(c.velocity) and not np.any(c.force) for c in cmds), (i, cmds)
         t = time.monotonic()
         s.agent("r2", "agent-r2-restarted")
         t_run = s.await_running(t, 30, "everyone runs again after r2's restart")
         s.record(
-            "agent killed (SIGKILL) and restarted", stopped_s=round(t_stop, 2), resumed_s=round(t_run - t, 2)
+            "agent killed (SIGKILL) and restarted", stopped_s=round(t_stop, 2), resumed_s=round(t_run - t, 2),
+            k_from=k_from,
         )
         s.run_for(0.5)
 
-        # 5. An agent stalled for 5 s: its lease expires; it must survive and rejoin.
+        # 5. An agent stalled for 5 s: its lease expires; it must survive and rejoin. It was started
+        #    the swarm's way: on resuming it sees the simulator's token gone too, which must not
+        #    end it (a stalled agent under `palanquin swarm` used to exit and abort the swarm).
         stalled = fleet.index("r3")
         others = [i for i in range(n) if i != stalled]
-        t = time.monotonic()
+        t, k_from = time.monotonic(), s.k_now()
         os.killpg(s.agents["r3"].proc.pid, signal.SIGSTOP)
         s.run_for(5.0)
         os.killpg(s.agents["r3"].proc.pid, signal.SIGCONT)
         t_cont = time.monotonic()
         t_stop = s.stopped_since(t, others)
+        # The others hold once r3 has commanded nothing for neighbour_silence_s (and a step or
+        # two of sampling), not a link lease later: meanwhile r3's robot stands (its drive
+        # watchdog) while its last plan says it moves on.
+        assert t_stop is not None and t_stop - t <= fleet.network.neighbour_silence_s + 1.0, (t_stop, t)
         t_run = s.await_running(t_cont, 20, "everyone runs again after r3's stall")
         assert s.agents["r3"].alive(), s.children.logs()
         s.record(
             "agent stalled 5 s (SIGSTOP/SIGCONT)",
-            stopped_s=None if t_stop is None else round(t_stop - t, 2),
+            stopped_s=round(t_stop - t, 2),
             resumed_s=round(t_run - t_cont, 2),
+            k_from=k_from,
         )
 
         sim2 = next(c for c in s.children.all if c.name == "sim-2")
         wait_for(lambda: not sim2.alive(), 60, "the restarted simulator finishes its run", poll=s.pump)
         assert sim2.proc.returncode == 0, s.children.logs()
+        r3 = s.agents["r3"]  # started the swarm's way: it ends with the simulator, exit code 0
+        wait_for(lambda: not r3.alive(), 15, "r3 ends after the simulator", poll=s.pump)
+        assert r3.proc.returncode == 0, s.children.logs()
     finally:
         s.listener.close()
 
     summary = json.loads((out2 / "summary.json").read_text())
-    err, vel = _trace(out2 / "trace.csv")
+    err, vel, pos = read_trace(out2 / "trace.csv")
+    diameter = fleet.robot.diameter_m
+    phase_gaps(s.rows[:1], gaps_m(read_trace(out1 / "trace.csv")[2], diameter))
+    phase_gaps(s.rows[1:], gaps_m(pos, diameter))
+    (tmp_path / "fault_matrix.json").write_text(json.dumps(
+        {"rows": s.rows, "collision_events": summary.get("collision_events")}, indent=2))
     assert summary["complete"] is True
-    assert summary["collisions"]["robot_robot"] == 0, summary["collisions"]
+    assert summary["collisions"]["robot_robot"] == 0, (summary["collision_events"], s.rows)
     assert summary["rejected"]["sim"].get("BAD_HEADER", 0) >= 10, summary["rejected"]
     assert summary["watchdog_stops"] >= 1, summary
     # Never faster than v_max (the killed agent's robot does not drive on with its last force).
@@ -338,12 +350,7 @@ def _run_script(children: Children, tmp_path: Path, scheme: str) -> list[dict]:
     return s.rows
 
 
-@pytest.mark.parametrize("scheme", [
-    pytest.param("sdmpc", marks=pytest.mark.xfail(
-        strict=False, reason="intermittent: one robot-robot collision in one of four full-suite runs "
-        "(2026-12-17), phase not yet found; issue 14 stays open. Runs every time; a pass shows as XPASS.")),
-    "idmpc",
-])
+@pytest.mark.parametrize("scheme", ["sdmpc", "idmpc"])
 def test_fault_matrix_over_real_processes(children: Children, tmp_path: Path, scheme: str) -> None:
     rows = _run_script(children, tmp_path, scheme)
     dump = os.environ.get("PALANQUIN_FAULT_MATRIX")
