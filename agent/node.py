@@ -24,7 +24,7 @@ frame itself before anyone solves.
 
 Safety: the robot is held at zero velocity while the newest pose is older than
 ``network.pose_max_age_s`` (real time only), while a neighbour's liveliness token is absent,
-while a present neighbour's agent has commanded none of the steps of the last
+while a present neighbour's agent has answered none of its steps of the last
 ``network.neighbour_silence_s`` (real time only: a stalled agent keeps its token for the link
 lease, seconds in which its robot is stopped by its drive watchdog while its last plan says it
 moves on), while the fleet is driven by ``palanquin drive`` and a robot's driver token is absent
@@ -43,6 +43,7 @@ from __future__ import annotations
 import os
 import resource
 import time
+from collections import deque
 from collections.abc import Callable, Generator
 from dataclasses import dataclass
 
@@ -147,11 +148,13 @@ class AgentNode:
         self.alive = bus.watch_alive(keys.alive(name, "agent", "*"))
         # Who is stepping (real time): each neighbour's newest command (a present agent that
         # commands nothing has stalled); in a fleet driven by `palanquin drive`, every driver token.
-        self.commands = {} if lockstep else {j: bus.subscribe(keys.cmd(name, rid), latest_only=True)
+        # A queue, not the latest sample only: forged samples on a key must not hide the real ones;
+        # deep enough for a long gap in the pose frames (held agents repeat a zero every 0.1 s).
+        self.commands = {} if lockstep else {j: bus.subscribe(keys.cmd(name, rid), depth=256)
                                              for j, rid in others}
         self._agent_key = {j: keys.alive(name, "agent", rid) for j, rid in others}
         self._commanded: dict[int, int | None] = dict.fromkeys(self._agent_key)  # newest k, by robot
-        self._k_prev: int | None = None  # the step this agent did before the current one
+        self._done: deque[int] = deque(maxlen=64)  # the steps this agent did, newest last
         self.drivers = bus.watch_alive(keys.alive(name, "driver", "*"))
         self._driver_keys = {keys.alive(name, "driver", rid) for rid in fleet.ids}
         self.driven = False  # a driver's token has been seen: every robot's driver is needed
@@ -232,7 +235,7 @@ class AgentNode:
         """The pose source restarted: nothing held from before may steer a step."""
         self._new_core()
         self._commanded = dict.fromkeys(self._commanded)  # steps of the old count say nothing now
-        self._k_prev = None
+        self._done.clear()
         self._refs.clear()
         self._last_ref = None
         self._scan_held.clear()
@@ -329,19 +332,32 @@ class AgentNode:
         self.driven |= bool(present & self._driver_keys)
         return not self.driven or self._driver_keys <= present
 
-    def silent_neighbours(self, k: int) -> list[int]:
-        """The present robots whose agent has commanded none of the steps this agent did in the
-        last ``network.neighbour_silence_s`` before step ``k``.
-
-        Robot j is silent when the newest step it commanded, k_j, is older than the step this
-        agent did last, k_prev, and (k - k_j) T_s > neighbour_silence_s. A robot that (re)appears
-        (its token) or a new pose epoch counts as having commanded the current step; a gap in
-        the pose frames (everyone waited) makes nobody silent, since k_j = k_prev then.
-        """
+    def _take_commands(self, k: int) -> None:
+        """Note the newest step each neighbour's agent has commanded, as seen at step ``k``.
+        Another robot's command on robot j's key is dropped and counted (BAD_HEADER), as the
+        simulator and the drivers do, and so is one of a step more than ``network.step_window``
+        ahead of k (OUT_OF_WINDOW: no neighbour is that far ahead of a frame we have)."""
         for j, sub in self.commands.items():
-            got = sub.latest()
-            if got is not None and isinstance(got.msg, Command) and got.msg.robot == j:
-                self._commanded[j] = got.msg.k  # the newest to arrive (a restarted count goes back)
+            for r in sub.take():
+                if not isinstance(r.msg, Command) or r.msg.robot != j:
+                    self.bus.reject(Reason.BAD_HEADER)
+                elif r.msg.k > k + self.window:
+                    self.bus.reject(Reason.OUT_OF_WINDOW)
+                else:  # the newest step commanded (commands can arrive out of order)
+                    k_j = self._commanded[j]
+                    self._commanded[j] = r.msg.k if k_j is None else max(k_j, r.msg.k)
+
+    def silent_neighbours(self, k: int) -> list[int]:
+        """The present robots whose agent has answered none of the steps this agent did in the
+        last ``network.neighbour_silence_s`` before step ``k`` (real time).
+
+        With k_j the newest step robot j commanded and k_f the first step this agent did after
+        k_j (one j has not answered), j is silent when (k - k_f) T_s > neighbour_silence_s. A
+        robot that (re)appears (its token) or a new pose epoch counts as having commanded the
+        current step. A gap in the pose frames makes nobody silent (nobody had a step to answer),
+        nor does a slow link (its answers come, late).
+        """
+        self._take_commands(k)
         present = set(self.alive.alive())
         limit = self.fleet.network.neighbour_silence_s
         silent = []
@@ -351,10 +367,14 @@ class AgentNode:
                 continue
             if self._commanded[j] is None:
                 self._commanded[j] = k
-            k_j = self._commanded[j]
-            if self._k_prev is not None and k_j < self._k_prev and (k - k_j) * self.ts_s > limit + 1e-9:
+            k_f = next((d for d in self._done if d > self._commanded[j]), None)
+            if k_f is not None and (k - k_f) * self.ts_s > limit + 1e-9:
                 silent.append(j)
         return silent
+
+    def step_done(self, k: int) -> None:
+        """Note that this agent did step k (held or not): its neighbours are to answer it."""
+        self._done.append(k)
 
     def reference(self) -> Reference:
         """The COM setpoint of the mission (its last waypoint) and the fleet's offsets."""
@@ -635,8 +655,9 @@ class AgentNode:
     def _stop_reason(self, frame: PoseFrame, wall_now_s: float) -> str:
         self.take_operator()
         silent: list[int] = []
-        if not self.lockstep:  # every step, whatever else holds the robot: the commands are taken
-            silent, self._k_prev = self.silent_neighbours(frame.k), frame.k
+        if not self.lockstep:  # every step, whatever else holds the robot
+            silent = self.silent_neighbours(frame.k)
+            self.step_done(frame.k)
         self._silent = len(silent)
         if self.run_state is RunState.STOPPED:
             return "stopped by the operator"

@@ -5,9 +5,8 @@ process on the MemoryHub: a present neighbour whose agent has gone silent, and a
 The silence rule against a model of it: pose frames come with gaps of 1 to 8 steps (a stalled
 camera: nobody steps in between), neighbour r2's command of each frame arrives 0, 1 or 2 steps
 late (a slow link) or, from some frame on, never (a stall). The agent must call r2 silent
-exactly when the newest of its commands to have arrived is older than the step the agent did
-before and more than ``network.neighbour_silence_s`` older than the current one, and never
-without a stall. (The tests set ``_k_prev``, the step the agent did last, as ``_stop_reason`` does.)
+exactly when the first of its own steps after the newest step r2 commanded lies more than
+``network.neighbour_silence_s`` before the current one, and never without a stall.
 """
 
 from __future__ import annotations
@@ -60,19 +59,21 @@ def test_a_neighbour_is_silent_exactly_when_its_newest_command_is_stale(gaps, de
     try:
         due: dict[int, list[int]] = {}  # step -> r2's commands arriving then
         newest = frames[0]  # the newest of r2's commands to have arrived (counted from the start)
-        k_prev = None
+        done: list[int] = []  # the steps the agent did
         for f, k in enumerate(frames):
             for j in range(frames[max(f - 1, 0)] + (f > 0), k + 1):
                 net.hub.set_step(j)
                 for late in due.pop(j, []):
                     net.command("r2", late)
-                    newest = late
+                    newest = max(newest, late)  # the newest step commanded, in whatever order
             silent = [FLEET.ids[i] for i in net.node.silent_neighbours(k)]
-            expect = k_prev is not None and newest < k_prev and (k - newest) * ts > limit + 1e-9
-            assert silent == (["r2"] if expect else []), (k, k_prev, newest, silent)
+            unanswered = [d for d in done if d > newest]
+            expect = bool(unanswered) and (k - unanswered[0]) * ts > limit + 1e-9
+            assert silent == (["r2"] if expect else []), (k, done[-3:], newest, silent)
             if stall_at is None:  # a slow link, a gap in the frames: never silent
                 assert silent == []
-            net.node._k_prev = k_prev = k  # as _stop_reason does after asking
+            net.node.step_done(k)  # as _stop_reason does after asking
+            done.append(k)
             for rid in ("r3", "r4"):  # the others command this step at once
                 net.command(rid, k)
             if stall_at is None or f < stall_at:
@@ -92,23 +93,23 @@ def test_a_stalled_neighbour_is_silent_after_the_limit_and_heard_again_at_its_fi
             for rid in FLEET.ids[1:]:
                 net.command(rid, k)
             assert net.node.silent_neighbours(k) == []
-            net.node._k_prev = k
+            net.node.step_done(k)
         k = 5
         while not net.node.silent_neighbours(k):  # r3 stalls after its command of step 4
             net.command("r2", k)
             net.command("r4", k)
-            net.node._k_prev = k
+            net.node.step_done(k)
             k += 1
         assert net.node.silent_neighbours(k) == [FLEET.index("r3")]
-        assert k == 4 + n_limit + 1  # the first step more than the limit after its last command
-        net.node._k_prev = k
+        assert k == 5 + n_limit + 1  # the first step more than the limit after step 5, unanswered
+        net.node.step_done(k)
         net.command("r3", k)  # it is back
         assert net.node.silent_neighbours(k + 1) == []
         # Its token gone (the lease) and back: it starts afresh, not silent at once.
         net.tokens["r3"].undeclare()
         assert FLEET.index("r3") not in net.node.silent_neighbours(k + 20)
         net.tokens["r3"] = net.others["r3"].declare_token(keys.alive(FLEET.name, "agent", "r3"))
-        net.node._k_prev = k + 20
+        net.node.step_done(k + 20)
         assert FLEET.index("r3") not in net.node.silent_neighbours(k + 21)
     finally:
         net.close()
