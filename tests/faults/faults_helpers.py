@@ -130,6 +130,8 @@ class Listener:
         self.telemetry: list[list[tuple[float, Telemetry]]] = [[] for _ in range(fleet.n)]
         self.commands: list[list[tuple[float, Command]]] = [[] for _ in range(fleet.n)]
         self.frames: list[tuple[float, int]] = []  # (arrival, k) of every pose frame
+        self.frame_speeds: list[float] = []  # the fastest robot of each of those frames [m/s]
+        self.frame_com: np.ndarray | None = None  # the robots' centroid in the newest full frame [m]
 
     def pump(self, max_wait_s: float = 0.1) -> None:
         """Take what has arrived (waiting up to ``max_wait_s`` for something)."""
@@ -144,6 +146,9 @@ class Listener:
         for r in self.pose_sub.take():
             if isinstance(r.msg, PoseFrame):
                 self.frames.append((now, r.msg.k))
+                self.frame_speeds.append(float(np.linalg.norm(r.msg.velocities, axis=1).max()))
+                if r.msg.seen.all() and r.msg.k < 10**6:  # not our own far-future frame
+                    self.frame_com = r.msg.positions.mean(axis=0)
 
     def last(self, i: int) -> Telemetry | None:
         return self.telemetry[i][-1][1] if self.telemetry[i] else None
@@ -155,6 +160,16 @@ class Listener:
     def frame_k_at(self, t_s: float) -> int:
         """The step k of the newest pose frame that had arrived by ``t_s``."""
         return max(k for t, k in self.frames if t <= t_s)
+
+    def com_error_m(self, goal_m: np.ndarray) -> float:
+        """||centroid of the newest full frame - goal|| [m] (inf before one has come)."""
+        return float("inf") if self.frame_com is None else float(np.linalg.norm(self.frame_com - goal_m))
+
+    def standing_since(self, t_s: float, speed_m_s: float, frames: int = 3) -> bool:
+        """Whether the last ``frames`` pose frames after ``t_s`` show every robot slower than
+        ``speed_m_s`` (the frames' own velocities: a camera's finite differences, or the truth)."""
+        recent = [v for (t, _), v in zip(self.frames, self.frame_speeds, strict=True) if t >= t_s][-frames:]
+        return len(recent) == frames and max(recent) < speed_m_s
 
     def running_since(self, t_s: float, robots=None) -> float | None:
         """When every robot (of ``robots``) had sent a not-stopped telemetry after ``t_s`` (the

@@ -13,7 +13,7 @@ telemetry, the commands and the localizer's pose frames. The script:
 1. **driver r2 killed** (SIGKILL): nothing sends r2's REST API a velocity any more, so the
    emulation's watchdog stops the robot 200 ms after the last POST; the agents see r2's driver
    token go and hold the formation (a robot without its driver cannot follow its plan);
-   **driver restarted**: everyone runs again.
+   **driver restarted** once the camera shows every robot standing: everyone runs again.
 2. **localizer stalled** 5 s (SIGSTOP, SIGCONT: longer than its 3 s link lease): no pose
    frames, so every agent commands zero once the newest frame is older than
    ``network.pose_max_age_s`` and the drivers drive zero; after SIGCONT the localizer reconnects
@@ -21,7 +21,10 @@ telemetry, the commands and the localizer's pose frames. The script:
 
 Robot motion is judged on the simulator's trace, in steps (the simulated clock), so a loaded
 host changes when things happen, not what the assertions mean; wall-clock deadlines are only
-timeouts. The run then ends normally: no collision, the goal reached, never faster than v_max.
+timeouts. The run goes on until the camera shows the formation at its goal (on a loaded host
+the camera loop falls behind now and then and the agents hold on the stale frames: later, not
+never), then the simulator is stopped (SIGINT: it writes its run): no collision, the goal
+reached on the truth, never faster than v_max.
 What was measured goes to ``fault_matrix.json`` (and ``PALANQUIN_FAULT_MATRIX``, as the matrix).
 """
 
@@ -42,7 +45,8 @@ from palanquin.swarm import driver_zenoh_config
 TS = 0.2
 SCENARIO = "formation_acquisition"
 SCHEME_ARGS = ["--realtime", "--ts", str(TS), "--scheme", "idmpc", "--iterations", "2"]
-DURATION_S = 30.0  # the undisturbed run is within 3 cm after ~16 s; the faults hold it ~8 s
+DURATION_S = 90.0  # a cap: the run is ended (SIGINT) once the camera shows the goal reached
+GOAL_M = 0.03  # the camera's COM this close to the setpoint ends the run (judged on the truth: 5 cm)
 STALL_S = 5.0  # past the localizer's 3 s link lease
 STILL_M_S = 0.02  # a robot slower than this stands [m/s]
 
@@ -102,7 +106,9 @@ def test_a_killed_driver_and_a_stalled_localizer_hold_the_formation_which_then_r
         wait_for(lambda: listener.stopped_since(t, range(n)) is not None, 10,
                  "every agent holds its robot after r2's driver is killed", poll=listener.pump)
         t_held = listener.stopped_since(t, range(n)) - t
-        listener.run_for(1.0)
+        # Restarted once the camera shows the formation standing (a robot brakes for seconds).
+        wait_for(lambda: listener.standing_since(t, 2 * STILL_M_S), 15,
+                 "the camera shows the formation standing", poll=listener.pump)
         t = time.monotonic()
         driver("r2", "driver-r2-restarted")
         t_run = listener.await_running(t, 30, "everyone runs again after r2's driver is restarted")
@@ -127,14 +133,29 @@ def test_a_killed_driver_and_a_stalled_localizer_hold_the_formation_which_then_r
                      "agents_zero_s": round(t_zero - t, 2), "resumed_s": round(t_run - t_cont, 2),
                      "k_resume": k_resume})
 
-        wait_for(lambda: not sim.alive(), DURATION_S + 60, "the simulator finishes its run",
-                 poll=listener.pump)
+        # The goal, on the camera's frames, as the operator would see it; then the run is ended.
+        # On a loaded host the camera loop can fall behind (frames older than pose_max_age_s:
+        # the agents hold, correctly) and the goal comes later, not never.
+        goal = np.asarray(scenario.reference.com_m)
+
+        def at_goal() -> bool:
+            return listener.com_error_m(goal) < GOAL_M and listener.standing_since(t_cont, 2 * STILL_M_S)
+
+        wait_for(at_goal, DURATION_S, "the camera shows the formation at its goal", poll=listener.pump)
+        listener.run_for(1.0)
+        sim.kill_group(signal.SIGINT)
+        wait_for(lambda: not sim.alive(), 30, "the simulator writes its run", poll=listener.pump)
         assert sim.proc.returncode == 0, children.logs()
+        # Whether the camera loop kept real time: the localizer's frames (none during the stall)
+        # and the steps the agents held for a pose older than pose_max_age_s.
+        camera = {"pose_frames": len({k for _, k in listener.frames}),
+                  "stale_pose_steps": sum(listener.last(i).stale_poses for i in range(n))}
     finally:
         listener.close()
 
     summary = json.loads((out / "summary.json").read_text())
     err, vel, pos = read_trace(out / "trace.csv")
+    camera["steps"] = summary["steps"]
     gaps = gaps_m(pos, fleet.robot.diameter_m)
     k_end = max(err)
     kill, stall = rows
@@ -170,6 +191,7 @@ def test_a_killed_driver_and_a_stalled_localizer_hold_the_formation_which_then_r
         row["com_error_final_m"] = round(err[k_end], 3)
         row["goal_reached"] = err[k_end] < 0.05
         row["scheme"] = "idmpc"
+        row["camera"] = camera
     (tmp_path / "fault_matrix.json").write_text(json.dumps(rows, indent=2))
     dump = os.environ.get("PALANQUIN_FAULT_MATRIX")
     if dump:
