@@ -197,7 +197,9 @@ def test_a_killed_driver_and_a_stalled_localizer_hold_the_formation_which_then_r
     if dump:
         path = Path(dump)
         old = json.loads(path.read_text()) if path.is_file() else []
-        path.write_text(json.dumps(old + rows, indent=2) + "\n")
+        ours = {(r["scheme"], r["fault"]) for r in rows}  # the other tests' rows stay
+        path.write_text(json.dumps([r for r in old if (r["scheme"], r["fault"]) not in ours] + rows, indent=2)
+                        + "\n")
     assert summary["complete"] is True
     assert summary["collisions"]["robot_robot"] == 0, summary["collision_events"]
     assert max(np.abs(v).max() for v in vel.values()) <= fleet.robot.v_max_m_s * 1.02
