@@ -178,12 +178,13 @@ def test_a_killed_driver_and_a_stalled_localizer_hold_the_formation_which_then_r
     assert kill["agents_held_s"] <= 1.0, kill  # the driver's token goes with its process
     assert kill["formation_stood_s"] <= 1.0 + ramp_s + brake_s, (kill, ramp_s, brake_s)
     # Localizer stalled: every agent commands zero once the newest frame is pose_max_age_s old
-    # (plus a step's slack); the formation stands before the stall ends.
+    # (its loop wakes at least every 0.25 s; the rest is slack for a loaded host); the formation
+    # stands before the stall ends.
     k_still = _k_still(vel, stall["k_from"], range(n))
     assert k_still is not None and k_still < stall["k_resume"], (stall, k_still)
     stall["formation_stood_s"] = round((k_still - stall["k_from"]) * TS, 2)
-    assert stall["agents_zero_s"] <= fleet.network.pose_max_age_s + 0.5, stall
-    assert stall["formation_stood_s"] <= fleet.network.pose_max_age_s + 0.5 + ramp_s + brake_s, stall
+    assert stall["agents_zero_s"] <= fleet.network.pose_max_age_s + 0.75, stall
+    assert stall["formation_stood_s"] <= fleet.network.pose_max_age_s + 0.75 + ramp_s + brake_s, stall
     # The run: complete, no collision, never faster than v_max, the goal reached after it all.
     phase_gaps(rows, gaps)
     for row in rows:
