@@ -22,7 +22,7 @@ watches every robot's telemetry and commands and is also the hostile participant
    for ``network.neighbour_silence_s`` (its token stays for the 3 s link lease, and until this
    rule they drove on its stale plan for all of it: r1 and r2 came within 1-85 mm in 6 of 6
    runs, the robot-robot collision of 1 in 4 full-suite runs); it survives its lease expiry,
-   though it then sees the simulator's token gone, and rejoins. SDMPC still collided in 2 of 9
+   though it then sees the simulator's token gone, and rejoins. SDMPC still collided in 2 of 12
    runs (marked xfail, non-strict): see docs/results.md, Faults.
 
 The run then ends normally: no collision, every rejected input counted by reason in
@@ -354,7 +354,7 @@ def _run_script(children: Children, tmp_path: Path, scheme: str) -> list[dict]:
 
 @pytest.mark.parametrize("scheme", [
     pytest.param("sdmpc", marks=pytest.mark.xfail(
-        strict=False, reason="intermittent, 2 of 9 runs after the fix (2026-12-17; 1 of 4 before it): the "
+        strict=False, reason="intermittent, 2 of 12 runs after the fix (2026-12-17; 1 of 4 before it): the "
         "controllers have no collision avoidance (nor has the paper's); r1 and r2 cross within 14 cm "
         "undisturbed, and the stall's hold caught them crossing (contact while braking, or on the "
         "restart from 2 cm apart). Issue 14 stays open. Runs every time; a pass shows as XPASS.")),
