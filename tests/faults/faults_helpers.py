@@ -12,9 +12,7 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -25,8 +23,8 @@ from contract.config.network import NetworkConfig
 from contract.messages import Command, PoseFrame, Telemetry
 from contract.wire import Decoder
 from contract.zenoh_bus import ZenohBus
+from tests.waiting import wait_for
 
-_TICK = threading.Event()  # never set: wait(x) is a pause between checks
 PALANQUIN = (sys.executable, "-m", "palanquin.cli")
 
 
@@ -44,18 +42,6 @@ def port_open(port: int) -> bool:
     except OSError:
         return False
 
-
-def wait_for(cond: Callable[[], bool], timeout_s: float, what: str, *, poll: Callable[[], None] | None = None,
-             poll_s: float = 0.05) -> None:
-    """Wait until ``cond()`` holds, calling ``poll`` (or sleeping ``poll_s``) between checks."""
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"not within {timeout_s:.0f} s: {what}")
-        if poll is not None:
-            poll()
-        else:
-            _TICK.wait(poll_s)  # the polling interval of a condition with a deadline
 
 
 class Child:

@@ -49,13 +49,13 @@ from faults_helpers import (
     phase_gaps,
     port_open,
     read_trace,
-    wait_for,
 )
 
 from contract import keys
 from contract.config.loader import builtin_dir
 from contract.config.scenario import load_scenario
 from contract.messages import Command, CommandMode, Iterate, Plan, PoseFrame
+from tests.waiting import wait_for
 
 TS = "0.2"
 SCENARIO = "formation_acquisition"

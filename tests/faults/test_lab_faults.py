@@ -37,10 +37,11 @@ import time
 from pathlib import Path
 
 import numpy as np
-from faults_helpers import Children, Listener, free_port, gaps_m, phase_gaps, port_open, read_trace, wait_for
+from faults_helpers import Children, Listener, free_port, gaps_m, phase_gaps, port_open, read_trace
 
 from contract.config.scenario import load_scenario
 from palanquin.swarm import driver_zenoh_config
+from tests.waiting import wait_for
 
 TS = 0.2
 SCENARIO = "formation_acquisition"

@@ -15,10 +15,11 @@ import json
 from pathlib import Path
 
 import pytest
-from faults_helpers import Children, Listener, free_port, port_open, wait_for, write_zenoh_peer_file
+from faults_helpers import Children, Listener, free_port, port_open, write_zenoh_peer_file
 
 from contract.config.scenario import load_scenario
 from palanquin.latency.relay import Impairment, TcpRelay
+from tests.waiting import wait_for
 
 TS = "0.2"
 
