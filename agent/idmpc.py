@@ -11,7 +11,10 @@ Algorithm 2 for robot i at step t:
     apply ū_i(t) = ū_i(t-1) + Δū_i^{n_max}(t)
 
 The local Hessian is the (i, i) block of the formation model's P; only the linear term
-c_i = c[i] + P[i, -i] U_{-i} changes between rounds. Data that does not arrive keeps the
+c_i = c[i] + P[i, -i] U_{-i} changes between rounds. With diagonal Q and R nothing in (24)
+couples robot i's x and y inputs (the formation model is per axis, the velocity limits are
+inf-norms), so the local QP is solved as one problem of H inputs per axis
+(:class:`agent.qp.AxisQP`, which checks it). Data that does not arrive keeps the
 previous iterate (at n = 0 the shifted candidate), which keeps every iterate feasible.
 
 Offset-free option (``controller.offset_free.idmpc``, off by default): every agent estimates
@@ -24,19 +27,19 @@ velocity bounds and the terminal ū(t+H-1) = 0 stay on the commanded ū (hard).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from agent.disturbance import VelocityOffsetObserver
 from agent.formation_model import FormationModel, shift_sequence
-from agent.qp import DenseQP
+from agent.qp import AxisQP, DenseQP
 from agent.reference import Reference
 from contract.config.fleet import FleetConfig
 from contract.messages import Iterate
 
 
-@dataclass(frozen=True)
-class RoundResult:
+class RoundResult(NamedTuple):
     iterate: Iterate
     status: str
     fallback: bool  # the solve failed; the previous iterate is kept
@@ -62,20 +65,32 @@ class IdmpcController:
         self.horizon = fleet.controller.horizon
         self.model = model if model is not None else FormationModel(fleet)
         blk = self.model.block(index)
-        self._blk = blk
-        self._p_ii = self.model.p[blk, blk]
-        # P[i, -i]: robot i's rows with its own block zeroed, so c_i = c[i] + P[i, -i] U is one product.
-        self._p_others = self.model.p[blk, :].copy()
+        h = self.horizon
+        # The local QP in axis-major order: robot i's Δū_i(t+l) component a (column 2l + a of
+        # its block) is variable a H + l; the velocity rows (k, a) likewise a (H-1) + k.
+        am = np.arange(2 * h).reshape(h, 2).T.ravel()
+        self._axis_major = blk.start + am  # columns of U, in the QP's order
+        rows = np.arange(2 * (h - 1)).reshape(h - 1, 2).T.ravel()
+        self._p_ii = self.model.p[np.ix_(self._axis_major, self._axis_major)]
+        # P[i, -i]: robot i's rows (axis-major) with its own block zeroed, so that
+        # c_i = c[i] + P[i, -i] U is one product.
+        self._p_others = self.model.p[self._axis_major, :].copy()
         self._p_others[:, blk] = 0.0
-        self.qp = DenseQP(self._p_ii, self.model.a_term, self.model.g_vel, fleet.controller.solver)
+        self.qp = AxisQP(self._p_ii, self.model.a_term[:, am], self.model.g_vel[np.ix_(rows, am)],
+                         fleet.controller.solver)
         self.v_max = self.model.v_max
-        self._h_l = np.empty(2 * (self.horizon - 1))
-        self._h_u = np.empty(2 * (self.horizon - 1))
+        # [b; h_l; h_u] = M [ū_i(t-1); 1] (rows axis-major: (axis, k))
+        per_axis = np.repeat(np.eye(2), h - 1, axis=0)  # (2(H-1), 2)
+        ones = np.ones((2 * (h - 1), 1))
+        self._bounds_map = np.block([[-np.eye(2), np.zeros((2, 1))],
+                                     [-per_axis, -self.v_max * ones],
+                                     [-per_axis, self.v_max * ones]])
+        self._vp1 = np.array([0.0, 0.0, 1.0])
+        self._c_own = np.zeros(2 * h)  # c[i] of the current step, axis-major
         self.u = np.zeros((self.n, self.horizon, 2))  # everyone's current iterate Δū
         self.v_prev = np.zeros((self.n, 2))  # everyone's ū(t-1)
         self.k: int | None = None
         self.round = 0
-        self._c_full = np.zeros(2 * self.n * self.horizon)
         self._positions = np.zeros((self.n, 2))
         self._reference: Reference | None = None
         of = fleet.controller.offset_free
@@ -103,7 +118,12 @@ class IdmpcController:
         self._positions, self._reference = positions, reference
         if self.observer is not None:  # frame k's positions, the velocities commanded since k-1
             self.offset = self.observer.update(k, positions, self.v_prev)
-        self._c_full = self.model.linear_term(positions, self.v_prev, reference, self.offset)
+        self._set_linear_term()
+
+    def _set_linear_term(self) -> None:
+        """c[i] (axis-major) of the condensed cost, for this step's positions and ū(t-1)."""
+        c_full = self.model.linear_term(self._positions, self.v_prev, self._reference, self.offset)
+        self._c_own = c_full[self._axis_major]
 
     def receive(self, it: Iterate) -> bool:
         """Take robot j's iterate of the current round; returns whether it was used."""
@@ -113,22 +133,25 @@ class IdmpcController:
         self.u[j] = it.du
         if not np.array_equal(self.v_prev[j], it.v_prev):  # our memory of j was stale
             self.v_prev[j] = it.v_prev
-            self._c_full = self.model.linear_term(self._positions, self.v_prev, self._reference, self.offset)
+            self._set_linear_term()
         return True
 
     def solve_round(self) -> RoundResult:
         """One Jacobi round: solve (24) against the others' iterates, combine, return ours."""
         if self.k is None:
             raise RuntimeError("begin_step() first")
-        i, u_flat = self.index, self.u.reshape(-1)
-        own = u_flat[self._blk]
-        c = self._c_full[self._blk] + self._p_others @ u_flat  # c_i = c[i] + P[i, -i] U_{-i}
-        vp = self.v_prev[i]
-        self._h_l.reshape(-1, 2)[:] = -self.v_max - vp
-        self._h_u.reshape(-1, 2)[:] = self.v_max - vp
-        res = self.qp.solve(c=c, b=-vp, h_l=self._h_l, h_u=self._h_u)
-        if res.ok:
-            self.u[i] = (res.z / self.n + (1.0 - 1.0 / self.n) * own).reshape(self.horizon, 2)
+        i, qp = self.index, self.qp
+        np.matmul(self._p_others, self.u.reshape(-1), out=qp.c)  # c_i = c[i] + P[i, -i] U_{-i}, axis-major
+        qp.c += self._c_own
+        # [b; h_l; h_u] from ū_i(t-1): the terminal ū_i(t+H-1) = ū_i(t-1) + sum Δū_i = 0 and
+        # |ū_i(t+k)|_inf <= v_max, k = 0..H-2: -v_max - ū_i(t-1) <= cumsum Δū_i <= v_max - ū_i(t-1).
+        self._vp1[0:2] = self.v_prev[i]
+        np.matmul(self._bounds_map, self._vp1, out=qp.bounds)
+        res = qp.solve()
+        if res.ok:  # the convex combination (in place), the solution from axis-major to (H, 2)
+            own = self.u[i]
+            own *= 1.0 - 1.0 / self.n
+            own += res.z.reshape(2, self.horizon).T * (1.0 / self.n)
         self.round += 1
         it = Iterate(i, self.k, self.round, self.u[i].copy(), self.v_prev[i].copy())
         return RoundResult(it, res.status, not res.ok, res.iterations, res.solve_time_us)

@@ -8,26 +8,26 @@ only the vectors that changed (``update``). PIQP prints dimension errors instead
 so every vector is shape-checked here first; it is always called with keywords; its status
 is returned as data; after a failed solve the next call runs ``setup`` again.
 
-:class:`DenseQP` uses PIQP's dense solver (small problems with full matrices: IDMPC, central
-MPC); :class:`SparseQP` its sparse solver on scipy CSC matrices (SDMPC with the states as
-variables: banded dynamics, two-row rate constraints).
+:class:`DenseQP` uses PIQP's dense solver (small problems with full matrices: the central MPC).
+:class:`AxisQP` is a robot's local problem whose variables and constraints come per axis
+(SDMPC, IDMPC): when no matrix couples the x and the y half — diagonal weights, box limits —
+it is two independent problems of half the size, each on its own dense solver; otherwise one.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import piqp
-from scipy import sparse
 
 from contract.config.fleet import SolverConfig
 
 
-@dataclass(frozen=True)
-class QPResult:
-    """Outcome of one solve. ``z`` is None unless ``ok``."""
+class QPResult(NamedTuple):
+    """Outcome of one solve. ``z`` is None unless ``ok``. (A named tuple: it is made at every
+    solve, and a frozen dataclass costs several times as much to construct.)"""
 
     ok: bool
     status: str
@@ -172,21 +172,143 @@ class DenseQP:
         return np.array(self._solver.result.x)
 
 
-class SparseQP(DenseQP):
-    """The same on PIQP's sparse solver: P, A and G as scipy sparse matrices (CSC; P's upper
-    triangle is read), for problems whose matrices are mostly zeros."""
+class AxisQP:
+    """A QP with its variables and rows in axis-major order, split per axis where it can be.
 
-    @staticmethod
-    def _matrix(m) -> sparse.csc_matrix:
-        return sparse.csc_matrix(m, dtype=float)
+    The variables are z = [z_x; z_y] (n/2 of each), and so are the rows of A and G and the
+    vectors b, h_l, h_u. If P, A and G have no entry linking the x half to the y half (checked
+    here, exactly), the problem is two independent QPs,
 
-    @staticmethod
-    def _new_solver() -> piqp.SparseSolver:
-        solver = piqp.SparseSolver()
-        # Condensing both constraint kinds into the KKT system: the fastest of PIQP's sparse
-        # KKT solvers on SDMPC's problem (315 vs 347-362 us at H = 20; its multistage solver 4x slower).
-        solver.settings.kkt_solver = piqp.KKTSolver.sparse_ldlt_cond
+        min 1/2 z_x' P_xx z_x + c_x' z_x  s.t. A_xx z_x = b_x, h_l,x <= G_xx z_x <= h_u,x, ...
+
+    and the same in y, each on its own PIQP dense solver (half the size; the robot's limits
+    are per axis, |u|_inf <= u_max). Otherwise it is one dense problem of the whole.
+
+    The vectors c, b, h_l, h_u are this object's own arrays, written in place by the caller
+    before :meth:`solve` (their shapes are therefore fixed; b, h_l, h_u are consecutive views
+    of ``bounds``); each solver is handed views of their halves, so a step copies nothing on
+    the way in. Everything else is as in
+    :class:`DenseQP`: set up on the first solve and again after a failure, keywords always,
+    status as data.
+
+    Parameters
+    ----------
+    p : (n, n) array
+        Hessian, n even.
+    a : (m_eq, n) array
+        Equality constraint matrix, m_eq even.
+    g : (m_in, n) array
+        Inequality constraint matrix, m_in even.
+    settings : SolverConfig
+        Tolerances and iteration limit.
+    x_l, x_u : (n,) arrays, optional
+        Box bounds (default: none), fixed.
+    """
+
+    def __init__(
+        self,
+        p: np.ndarray,
+        a: np.ndarray,
+        g: np.ndarray,
+        settings: SolverConfig,
+        *,
+        x_l: np.ndarray | None = None,
+        x_u: np.ndarray | None = None,
+    ) -> None:
+        self.p, self.a, self.g = (np.ascontiguousarray(m, dtype=float) for m in (p, a, g))
+        n, m_eq, m_in = self.n, self.m_eq, self.m_in = self.p.shape[0], self.a.shape[0], self.g.shape[0]
+        for name, mat, rows in (("P", self.p, n), ("A", self.a, m_eq), ("G", self.g, m_in)):
+            if mat.ndim != 2 or mat.shape[0] != rows or mat.shape[1] != n or rows % 2 or n % 2 or not rows:
+                raise ValueError(f"{name}: expected an even, nonzero number of rows and {n} columns "
+                                 f"(n even), got shape {mat.shape}")
+        self.settings = settings
+        self.c = np.zeros(n)
+        # b, h_l, h_u: views of one array, so that a caller can write all three in one product
+        self.bounds = np.concatenate([np.zeros(m_eq), np.full(m_in, -np.inf), np.full(m_in, np.inf)])
+        self.b, self.h_l, self.h_u = np.split(self.bounds, [m_eq, m_eq + m_in])
+        self.x_l = np.full(n, -np.inf) if x_l is None else np.array(x_l, dtype=float)
+        self.x_u = np.full(n, np.inf) if x_u is None else np.array(x_u, dtype=float)
+        for name, vec in (("x_l", self.x_l), ("x_u", self.x_u)):
+            if vec.shape != (n,):
+                raise ValueError(f"{name}: expected shape ({n},), got {vec.shape}")
+        self.split = not any(_couples(m, rows // 2, n // 2)
+                             for m, rows in ((self.p, n), (self.a, m_eq), (self.g, m_in)))
+        halves = (0, 1) if self.split else (None,)
+        # Per part: (variables, equality rows, inequality rows) as slices of the whole.
+        self._parts = tuple(
+            tuple(slice(None) if j is None else slice(j * size // 2, (j + 1) * size // 2)
+                  for size in (n, m_eq, m_in))
+            for j in halves)
+        self._vectors = tuple({"c": self.c[v], "b": self.b[e], "h_l": self.h_l[i], "h_u": self.h_u[i]}
+                              for v, e, i in self._parts)
+        self._solvers: list[piqp.DenseSolver | None] = [None] * len(self._parts)
+        self._z = np.empty(n)
+
+    def _setup(self, part: int) -> piqp.DenseSolver:
+        v, e, i = self._parts[part]
+        solver = piqp.DenseSolver()
+        st, cfg = solver.settings, self.settings
+        st.eps_abs, st.eps_rel = cfg.eps_abs, cfg.eps_rel
+        st.eps_duality_gap_abs, st.eps_duality_gap_rel = cfg.eps_gap_abs, cfg.eps_gap_rel
+        st.max_iter, st.compute_timings, st.verbose = cfg.max_iter, True, False
+        solver.setup(P=np.ascontiguousarray(self.p[v, v]), A=np.ascontiguousarray(self.a[e, v]),
+                     G=np.ascontiguousarray(self.g[i, v]), x_l=self.x_l[v], x_u=self.x_u[v],
+                     **self._vectors[part])
         return solver
 
-    def _p_upper(self) -> sparse.csc_matrix:
-        return sparse.triu(self.p, format="csc")
+    def solve(self) -> QPResult:
+        """Solve with the current c, b, h_l, h_u. ``z`` of the result is a new (n,) array;
+        iterations and PIQP's time are summed over the parts; the status is the first failed
+        part's (or PIQP_SOLVED)."""
+        iterations, time_us, failed, z = 0, 0.0, None, self._z
+        for part, solver in enumerate(self._solvers):
+            if solver is None:
+                solver = self._solvers[part] = self._setup(part)
+            else:
+                solver.update(**self._vectors[part])
+            status = solver.solve()
+            result = solver.result
+            info = result.info
+            iterations += info.iter
+            time_us += 1e6 * (info.update_time + info.solve_time)
+            if status != piqp.PIQP_SOLVED:
+                failed = failed or status.name
+                self._solvers[part] = None  # PIQP's state after a failure is not trusted: set up again
+                continue
+            z[self._parts[part][0]] = result.x
+        if failed is None and not math.isfinite(z @ z):  # a NaN or inf anywhere makes the sum so
+            failed = "NOT_FINITE"
+            self._solvers = [None] * len(self._parts)
+        if failed is not None:
+            return QPResult(False, failed, None, iterations, time_us)
+        return QPResult(True, "PIQP_SOLVED", z.copy(), iterations, time_us)
+
+    @property
+    def parts(self) -> tuple[tuple[piqp.DenseSolver | None, dict[str, np.ndarray]], ...]:
+        """Per part, its PIQP solver (None before the first solve) and the views it is updated
+        with (for benchmarks that call PIQP directly on the same vectors)."""
+        return tuple(zip(self._solvers, self._vectors, strict=True))
+
+    def duals(self) -> dict[str, np.ndarray]:
+        """Multipliers of the last successful solve, whole (for KKT checks): y, z_l, z_u, z_bl, z_bu."""
+        if any(s is None for s in self._solvers):
+            raise RuntimeError("no successful solve to read multipliers from")
+        return {k: np.concatenate([np.array(getattr(s.result, k)) for s in self._solvers])
+                for k in ("y", "z_l", "z_u", "z_bl", "z_bu")}
+
+    @property
+    def vectors(self) -> dict[str, np.ndarray]:
+        """The whole vectors of the last solve (read-only use)."""
+        return {"c": self.c, "b": self.b, "h_l": self.h_l, "h_u": self.h_u, "x_l": self.x_l, "x_u": self.x_u}
+
+    @property
+    def solution(self) -> np.ndarray:
+        """z of the last successful solve, whole (for KKT checks)."""
+        if any(s is None for s in self._solvers):
+            raise RuntimeError("no successful solve to read the solution from")
+        return np.concatenate([np.array(s.result.x) for s in self._solvers])
+
+
+def _couples(m: np.ndarray, rows: int, cols: int) -> bool:
+    """Whether the (2 rows, 2 cols) blocked matrix m has a nonzero entry off its diagonal blocks."""
+    return bool(np.any(m[:rows, cols:]) or np.any(m[rows:, :cols]))

@@ -10,40 +10,44 @@ only through the cost (7), which uses the neighbours' *assumed* position traject
               |u_i(k) - u_i(k-1)|_inf <= Δu_max  (k = t: from the input applied last),
               |v_i(k)|_inf <= v_max for k >= h,  v_i(t+H) = 0                  (8)
 
-Sparse form: the decision vector keeps the states, z = [x(t+1); ...; x(t+H); u(t); ...;
-u(t+H-1)], with the dynamics as banded equalities. Then the velocity bounds of (8) are simple
-bounds on z, the rate bounds are H two-row differences, and the cost is block diagonal:
-1/2 z'Pz + c'z where P is constant (the coefficient of r_i in every term of (7) is a constant:
-1/N, 1-1/N, -1/N). P, the constraint matrices and PIQP's sparse factorisation pattern are built
-once in :meth:`SdmpcController.__init__`; a step only computes c, A x(t) and the first rate
-bounds. (The condensed form, U alone with dense matrices, solves the same problem; on 40 inputs
-with 78 dense constraint rows PIQP's dense solver took 1.4x as long, 561 vs 396 us at H = 20.)
-The k = t term of (7) does not depend on z and is dropped.
+Condensed form per axis: the decision vector is the inputs alone, in axis-major order
+U = [u_x(t..t+H-1); u_y(t..t+H-1)], the states predicted as x(k) = Φ_k x(t) + Γ_k U. The cost is
+1/2 U'PU + c'U with P constant (the coefficient of r_i in every term of (7) is a constant: 1/N,
+1-1/N, -1/N), the velocity bounds and v(t+H) = 0 are rows on U, the rate bounds two-term
+differences, |u| <= u_max simple bounds. The robot model (1) is the same on both axes and
+decoupled, and every limit of (8) is per axis (inf-norms), so with diagonal Q_c, Q_f, R no
+matrix links u_x and u_y and the problem is two independent problems of H inputs each
+(:class:`agent.qp.AxisQP` checks this and otherwise solves the whole; nothing else in (8)
+couples the axes: no collision or friction constraint is part of the local QP). P, the
+constraint matrices and the maps from the step's data to c and the bounds are built once in
+:meth:`SdmpcController.__init__`; a step is four matrix-vector products and the solves.
+Measured against the sparse form (the states as variables, PIQP's sparse solver, both axes in
+one problem): 1.5x faster at H = 20 (docs/benchmarks.md, issue 20). The k = t term of (7) does
+not depend on U and is dropped.
 
 Offset-free option (``controller.offset_free.sdmpc``, off by default): with an estimate d of
 the robot's unmodelled force (:class:`agent.disturbance.ForceObserver`) the prediction is
 x(k+1) = A x(k) + B (u(k) + d) and the effort term of (7) becomes ||u - u_s||_R with the
-target u_s = -d, the force that cancels d at rest. Both are affine: B d on the right-hand side
-of every dynamics row, 2 R d in the input part of c; P, the constraints and the bounds
-|u| <= u_max, |v| <= v_max are unchanged (hard). With d = 0 this is (7)-(8) exactly.
+target u_s = -d, the force that cancels d at rest. Both are affine in d: the prediction gains
+Γ_k (1 ⊗ d), c gains the matching terms and 2 R d per input, the velocity bounds and v(t+H) = 0
+move by the predicted drift; P, the constraint matrices and |u| <= u_max, |v| <= v_max are
+unchanged (hard). With d = 0 this is (7)-(8) exactly.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
-from scipy import sparse
 
-from agent.qp import SparseQP
+from agent.qp import AxisQP
 from agent.reference import Reference
 from contract.config.fleet import FleetConfig
 from contract.messages import Plan
 from contract.model import RobotModel
 
 
-@dataclass(frozen=True)
-class SdmpcResult:
+class SdmpcResult(NamedTuple):
     """One robot's step: its plan and how it was obtained.
 
     inputs (H, 2) [N]; states (H+1, 4) [m, m/s]; ``fallback`` is True when the solve failed
@@ -120,11 +124,10 @@ class SdmpcController:
         self.u_max, self.du_max, self.v_max = rc.u_max_n, rc.du_max_n, rc.v_max_m_s
         self.q_com, self.q_form, self.r = cfg.q_com, cfg.q_formation, cfg.r_input
         self._q_com_n = self.q_com / fleet.n
-        self._linear_term_matrices(fleet.n, index, ctrl.horizon)
         h, n = self.horizon, self.n
         self.a, self.b = RobotModel(rc.mass_kg, rc.damping_ns_per_m).discrete(ctrl.ts_s)
 
-        # Prediction x(k) = Phi[k] x0 + Gam[k] U, k = 0..H, U = [u(0); ...; u(H-1)] (simulate).
+        # Prediction x(k) = Phi[k] x0 + Gam[k] U, k = 0..H, U = [u(0); ...; u(H-1)] (time-major).
         phi = np.zeros((h + 1, 4, 4))
         gam = np.zeros((h + 1, 4, 2 * h))
         phi[0] = np.eye(4)
@@ -134,75 +137,91 @@ class SdmpcController:
             gam[k + 1][:, 2 * k : 2 * k + 2] += self.b
         self._phi_flat = phi.reshape(-1, 4)  # (4(H+1), 4)
         self._gam_flat = gam.reshape(-1, 2 * h)  # (4(H+1), 2H)
+        # The QP's variables and rows in axis-major order: time-major index 2k + axis -> axis H + k.
+        self._axis_major = np.arange(2 * h).reshape(h, 2).T.ravel()
+        am = self._axis_major
+        gam = gam[:, :, am]
+        # The drift of a constant force d: Gam[k] (1 ⊗ d), as a map from d (2,).
+        drift = gam @ np.tile(np.eye(2), (h, 1))[am]  # (H+1, 4, 2)
+        # e = [x0; d] (6,): the step's exogenous data; the free response of x(k) is Ex[k] e.
+        ex = np.concatenate([phi, drift], axis=2)  # (H+1, 4, 6)
 
-        # z = [x(1..H) (4H), u(0..H-1) (2H)]; x(k) at 4(k-1), u(k) at 4H + 2k.
-        nx = 4 * h
-        self._nx = nx
-        # Cost (7) on positions k = 1..H-1: r_i enters every term with a constant factor.
+        # Cost (7) on positions k = 1..H-1: r_i enters every term with a constant factor,
+        # ||r_i||^2_W with W = Qc/N^2 + ((1-1/N)^2 + (N-1)/N^2) Qf, plus g_k' r_i (below).
         w = self.q_com / n**2 + ((1 - 1 / n) ** 2 + (n - 1) / n**2) * self.q_form
-        pos_block = np.zeros((4, 4))
-        pos_block[0:2, 0:2] = 2.0 * w  # x(k) = [r; v]: only r is weighted
-        eye_h, none = sparse.identity(h), sparse.csc_matrix
-        p = sparse.block_diag([sparse.kron(sparse.identity(h - 1), pos_block), none((4, 4)),
-                               sparse.kron(eye_h, 2.0 * self.r)], format="csc")
-        # Equalities: x(k+1) - A x(k) - B u(k) = 0 (k = 0: x(1) - B u(0) = A x0); v(H) = 0.
-        below = sparse.eye(h, k=-1)  # step k's row refers to step k-1's state / input
-        dynamics = sparse.hstack([sparse.identity(nx) - sparse.kron(below, self.a),
-                                  -sparse.kron(eye_h, self.b)])
-        v_h = sparse.hstack([none((2, nx - 2)), sparse.identity(2), none((2, 2 * h))])
-        a_eq = sparse.vstack([dynamics, v_h], format="csc")
-        self._b = np.zeros(nx + 2)
+        w_pos = np.kron(np.eye(h - 1), w)
+        gam_pos = gam[1:h, 0:2].reshape(2 * (h - 1), 2 * h)  # rows (k, axis), k = 1..H-1
+        r_big = np.kron(np.eye(h), self.r)[np.ix_(am, am)]
+        p = 2.0 * (gam_pos.T @ w_pos @ gam_pos + r_big)
+        # c = Gam_pos' (2 W (Ex_pos e) + g) + 2 R (1 ⊗ d)
+        c_from_g = gam_pos.T  # (2H, 2(H-1)) on g, rows (k, axis)
+        c_from_e = 2.0 * gam_pos.T @ w_pos @ ex[1:h, 0:2].reshape(2 * (h - 1), 6)
+        c_from_e[:, 4:6] += (np.tile(np.eye(2), (h, 1)) @ (2.0 * self.r))[am]
         # Rate rows: u(k) - u(k-1) in [-Δu_max, Δu_max]; k = 0 against the input applied last.
-        g = sparse.hstack([none((2 * h, nx)), sparse.kron(eye_h - below, np.eye(2))], format="csc")
-        # Simple bounds: |u|_inf <= u_max; |v(k)|_inf <= v_max for k = h..H-1.
+        diff = np.kron(np.eye(h) - np.eye(h, k=-1), np.eye(2))[np.ix_(am, am)]
+        # Velocity rows: |v(k)|_inf <= v_max for k = h..H-1; equalities v(H) = 0.
         self.v_steps = np.arange(max(cfg.v_bound_from, 1), h)
-        x_l, x_u = np.full(nx + 2 * h, -np.inf), np.full(nx + 2 * h, np.inf)
-        x_l[nx:], x_u[nx:] = -self.u_max, self.u_max
-        vel = (4 * (self.v_steps - 1)[:, None] + np.arange(2, 4)).ravel()
-        x_l[vel], x_u[vel] = -self.v_max, self.v_max
-        self.qp = SparseQP(p, a_eq, g, ctrl.solver, x_l=x_l, x_u=x_u)
-        # Bound vectors updated in place: only the first rate row changes from step to step.
-        self._h_l = np.full(2 * h, -self.du_max)
-        self._h_u = np.full(2 * h, self.du_max)
-        self._c = np.zeros(nx + 2 * h)
-        self._c_pos = self._c[: 4 * (h - 1)].reshape(h - 1, 4)[:, 0:2]  # a view: r_i(1..H-1)
-        self._c_u = self._c[nx:].reshape(h, 2)  # a view: u(0..H-1), nonzero only with a disturbance
-        self._b_dyn = self._b[:nx].reshape(h, 4)  # a view: the dynamics rows' right-hand sides
-        self._two_r = 2.0 * self.r
+        nv = len(self.v_steps)
+        vel_rows = gam[self.v_steps, 2:4].transpose(1, 0, 2).reshape(2 * nv, 2 * h)  # rows (axis, k)
+        g = np.vstack([diff[:h], vel_rows[:nv], diff[h:], vel_rows[nv:]])  # x rows, then y rows
+        a_eq = gam[h, 2:4]  # (2, 2H)
+        self.qp = AxisQP(p, a_eq, g, ctrl.solver, x_l=np.full(2 * h, -self.u_max),
+                         x_u=np.full(2 * h, self.u_max))
+        # The step's data in one vector: every vector of the QP is affine in it,
+        #   data = [S (2(H+1)); r_rc (2(H+1)); O (2(H+1)); x0 (4); d (2); u_prev (2)]
+        # with S(k) = sum_{j != i} r^_j(k) the neighbours' assumed positions summed and
+        # O(k) = Δ_i(k) - (1/N) sum_j Δ_j(k) (what (7) depends on; both one product per step).
+        self._others = np.ones(n)
+        self._others[index] = 0.0
+        self._offset_weights = -np.full(n, 1.0 / n)
+        self._offset_weights[index] += 1.0
+        n_k = 2 * (h + 1)
+        self._data = np.zeros(3 * n_k + 9)
+        self._s, self._com, self._o = (self._data[j * n_k : (j + 1) * n_k] for j in range(3))
+        self._data[-1] = 1.0
+        self._tail = self._data[-9:]  # [x0; d; u_prev; 1] = [e; u_prev; 1]
+        self._c_map = np.hstack([*self._linear_term_matrices(h, c_from_g), c_from_e,
+                                 np.zeros((2 * h, 3))])  # (2H, len(data))
+        # [b; h_l; h_u] = M [e; u_prev; 1] (rows of h in the QP's order: x rate, x velocity,
+        # y rate, y velocity). b = -Ex[H] e: v(H) = 0 with the free response on the right-hand
+        # side. Rate rows k = 0: u(0) - u_prev in [-Δu_max, Δu_max]; velocity rows: the free
+        # response v_free(k) = Ex[k] e turns |v(k)| <= v_max into -v_max - v_free <= Gam_v U <=
+        # v_max - v_free.
+        n_rows = 2 * (h + nv)
+        vel_rows = np.r_[h : h + nv, 2 * h + nv : n_rows]
+        h_map = np.zeros((n_rows, 9))
+        h_map[vel_rows, 0:6] = -ex[self.v_steps, 2:4].transpose(1, 0, 2).reshape(2 * nv, 6)
+        h_map[[0, h + nv], [6, 7]] = 1.0
+        h_l, h_u = h_map.copy(), h_map
+        h_l[:, 8], h_u[:, 8] = -self.du_max, self.du_max
+        h_l[vel_rows, 8], h_u[vel_rows, 8] = -self.v_max, self.v_max
+        b_map = np.zeros((2, 9))
+        b_map[:, 0:6] = -ex[h, 2:4]
+        self._bounds_map = np.vstack([b_map, h_l, h_u])  # (2 + 2 n_rows, 9)
+        self._no_force = np.zeros(2)
+        # The plan's states (H+1, 4) from [e; U]: x(k) = Ex[k] e + Gam[k] U (the prediction of (4)).
+        self._state_map = np.concatenate([ex, gam], axis=2).reshape(4 * (h + 1), 6 + 2 * h)
+        self._eu = np.zeros(6 + 2 * h)
         self._prev: SdmpcResult | None = None
 
-    def _linear_term_matrices(self, n: int, i: int, h: int) -> None:
-        """c on r_i(k), k = 1..H-1, as matrices on the flattened inputs of :meth:`linear_term`.
+    def _linear_term_matrices(self, h: int, c_from_g: np.ndarray) -> tuple[np.ndarray, ...]:
+        """c's maps (2H, 2(H+1)) from S, r_rc and O (flattened (H+1, 2)), through g.
 
-        Gradient of (7) w.r.t. r_i(k), halved, with S the neighbours' assumed positions summed
-        and D the offsets summed (row vectors times 2x2 weights):
+        Gradient g of (7) w.r.t. r_i(k), k = 1..H-1, halved, with S the neighbours' assumed
+        positions summed and D the offsets summed (row vectors times 2x2 weights):
             Qc/N (S/N - r_rc) - (1-1/N) Qf (S/N + Δ_i) - (1/N) Qf (S/N - (D - Δ_i))
-            = S (Qc/N - Qf)/N - r_rc Qc/N - (Δ_i - D/N) Qf;   c = 2 x that.
+            = S (Qc/N - Qf)/N - r_rc Qc/N - (Δ_i - D/N) Qf;   g = 2 x that,
+        and c = Gam_pos' g + (the x0 and d terms): each map is composed with Gam_pos' here.
         """
-        m_s = 2.0 * (self._q_com_n - self.q_form) / n
-        m_com, m_off = 2.0 * self._q_com_n, 2.0 * self.q_form
+        n = self.n
         rows = np.eye(h + 1)[1:h]  # (H-1, H+1): step k of the cost from step k of the horizon
-        others = np.ones(n)
-        others[i] = 0.0
-        # row (k, b), column (j, k', a) of assumed (N, H+1, 2): [j != i][k' = k] m_s[a, b]
-        self._l_assumed = np.kron(others[None, :], np.kron(rows, m_s.T))  # (2(H-1), 2N(H+1))
-        self._l_com = np.kron(rows, m_com.T)  # on r_rc (H+1, 2)
-        weights = -np.full(n, 1.0 / n)
-        weights[i] += 1.0  # Δ_i - D/N
-        self._l_off = np.kron(rows, np.kron(weights[None, :], m_off.T))  # on offsets (H+1, N, 2)
+        # row (k, b), column (k', a): [k' = k] m[a, b]
+        from_s = np.kron(rows, (2.0 * (self._q_com_n - self.q_form) / n).T)
+        from_com = -np.kron(rows, (2.0 * self._q_com_n).T)
+        from_o = -np.kron(rows, (2.0 * self.q_form).T)
+        return c_from_g @ from_s, c_from_g @ from_com, c_from_g @ from_o
 
     # -- the step ---------------------------------------------------------------------------
-    def linear_term(self, x0: np.ndarray, assumed: np.ndarray, reference: Reference) -> np.ndarray:
-        """c of the cost for assumed positions (N, H+1, 2) (x0 (4,) enters through b, not c)."""
-        # Three products with the matrices of __init__ (the gradient of (7) is linear in the
-        # assumed positions, the COM reference and the offsets).
-        g = self._l_assumed @ assumed.reshape(-1)
-        g -= self._l_com @ reference.com.reshape(-1)
-        g -= self._l_off @ reference.offsets.reshape(-1)
-        # c: on r_i(1..H-1) only (the x0 terms of (7) are constants here: x0 enters via b).
-        self._c_pos[:] = g.reshape(-1, 2)
-        return self._c
-
     def step(
         self, x0: np.ndarray, u_prev: np.ndarray, assumed: np.ndarray, reference: Reference,
         disturbance: np.ndarray | None = None,
@@ -230,31 +249,29 @@ class SdmpcController:
             d = np.asarray(disturbance, dtype=float)
             if d.shape != (2,):
                 raise ValueError(f"disturbance: expected shape (2,), got {d.shape}")
-        self._h_l[0:2] = u_prev - self.du_max
-        self._h_u[0:2] = u_prev + self.du_max
-        c = self.linear_term(x0, assumed, reference)
-        self._disturbance_terms(d)
-        self._b_dyn[0] += self.a @ x0
-        res = self.qp.solve(c=c, b=self._b, h_l=self._h_l, h_u=self._h_u)
+        # Every vector of the QP from the step's data: two products with the maps of __init__
+        # (and two that sum the neighbours' positions and the offsets).
+        qp = self.qp
+        np.matmul(self._others, assumed.reshape(self.n, -1), out=self._s)
+        self._com[:] = reference.com.reshape(-1)
+        np.matmul(self._offset_weights, reference.offsets, out=self._o.reshape(-1, 2))
+        tail = self._tail
+        np.concatenate((x0, self._no_force if d is None else d, u_prev), out=tail[:8])
+        np.matmul(self._c_map, self._data, out=qp.c)
+        np.matmul(self._bounds_map, tail, out=qp.bounds)
+        res = qp.solve()
         if res.ok:
-            u = res.z[self._nx:].reshape(self.horizon, 2)
+            u = res.z.reshape(2, self.horizon).T.copy()  # axis-major U -> (H, 2)
+            eu = self._eu
+            eu[:6] = self._tail[:6]
+            eu[6:] = res.z
+            states = (self._state_map @ eu).reshape(self.horizon + 1, 4)
         else:
             u = shift_inputs(self._prev.inputs) if self._prev is not None else np.zeros((self.horizon, 2))
-        states = self.simulate(x0, u, d)
+            states = self.simulate(x0, u, d)
         out = SdmpcResult(u, states, res.status, not res.ok, res.iterations, res.solve_time_us)
         self._prev = out
         return out
-
-    def _disturbance_terms(self, d: np.ndarray | None) -> None:
-        """The affine terms of the offset-free option, written in place: the dynamics rows'
-        right-hand sides B d (x0's A x0 is added to the first by the caller) and the input
-        part of c, 2 R d (from ||u + d||_R^2 = ||u - u_s||_R^2 with u_s = -d); zeros for d = None."""
-        if d is None:
-            self._b_dyn[:] = 0.0
-            self._c_u[:] = 0.0
-        else:
-            self._b_dyn[:] = self.b @ d
-            self._c_u[:] = self._two_r @ d
 
     def simulate(
         self, x0: np.ndarray, inputs: np.ndarray, disturbance: np.ndarray | None = None

@@ -25,7 +25,7 @@ import numpy as np
 
 from agent.formation_model import FormationModel
 from agent.idmpc import IdmpcController
-from agent.qp import DenseQP
+from agent.qp import AxisQP
 from agent.reference import Reference
 from agent.sdmpc import SdmpcController
 from contract.config.fleet import FleetConfig, RobotSpec
@@ -90,20 +90,21 @@ def bench_idmpc(fleet: FleetConfig, samples: int, rng: np.random.Generator) -> d
     return _summarise(wall, piqp, internal, raw)
 
 
-def _solver_call_us(qp: DenseQP) -> float:
+def _solver_call_us(qp: AxisQP) -> float:
     """Wall time of PIQP's update + solve on the vectors of the last solve (same work again)."""
     t0 = time.perf_counter()
-    qp.solve(**{k: v for k, v in qp.vectors.items() if k in ("c", "b", "h_l", "h_u")})
+    qp.solve()  # the vectors are still those of the last solve (written in place by the controller)
     return (time.perf_counter() - t0) * 1e6
 
 
-def _piqp_raw_us(qp: DenseQP) -> float:
-    """Wall time of PIQP's own update + solve on the solver object, the last solve's vectors."""
-    vectors = {k: v for k, v in qp.vectors.items() if k in ("c", "b", "h_l", "h_u")}
-    solver = qp._solver
+def _piqp_raw_us(qp: AxisQP) -> float:
+    """Wall time of PIQP's own update + solve on the solver objects (one per axis, or one),
+    the last solve's vectors."""
+    calls = qp.parts
     t0 = time.perf_counter()
-    solver.update(**vectors)
-    solver.solve()
+    for solver, vectors in calls:
+        solver.update(**vectors)
+        solver.solve()
     return (time.perf_counter() - t0) * 1e6
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import quadprog
@@ -29,34 +31,37 @@ def random_problem(rng: np.random.Generator, fleet, index: int):
 
 
 def cost_from_paper(u_flat, x0, assumed, reference, ctrl: SdmpcController, a, b):
-    """J_i of (7) written literally: simulate (4), form c^ (6), sum the four terms."""
+    """J_i of (7) written literally: simulate (4), form c^ (6), sum the four terms.
+
+    ``u_flat`` (..., 2H): any leading dimensions are a batch of input sequences (one cost each)."""
     n, i, h = ctrl.n, ctrl.index, ctrl.horizon
-    u = u_flat.reshape(h, 2)
-    x = x0.astype(u.dtype)
+    u = u_flat.reshape(u_flat.shape[:-1] + (h, 2))
+    x = np.broadcast_to(x0, u.shape[:-2] + (4,)).astype(u.dtype)
+
+    def quad(e, m):  # e' m e over the last axis
+        return np.einsum("...a,ab,...b->...", e, m, e)
+
     total = 0.0
     for k in range(h):  # k = t .. t+H-1
-        r_i = x[0:2]
+        r_i = x[..., 0:2]
         others = [assumed[j, k] for j in range(n) if j != i]
         c_hat = (r_i + sum(others)) / n
         e_com = c_hat - reference.com[k]
         e_own = r_i - c_hat - reference.offsets[k, i]
-        total = total + e_com @ ctrl.q_com @ e_com + e_own @ ctrl.q_form @ e_own
+        total = total + quad(e_com, ctrl.q_com) + quad(e_own, ctrl.q_form)
         for j, r_j in zip([j for j in range(n) if j != i], others, strict=True):
             e_j = r_j - c_hat - reference.offsets[k, j]
-            total = total + e_j @ ctrl.q_form @ e_j
-        total = total + u[k] @ ctrl.r @ u[k]
-        x = a @ x + b @ u[k]
+            total = total + quad(e_j, ctrl.q_form)
+        total = total + quad(u[..., k, :], ctrl.r)
+        x = x @ a.T + u[..., k, :] @ b.T
     return total
 
 
 def complex_step_gradient(f, z):
-    """Exact gradient of a real-analytic function by the complex-step method."""
-    g = np.zeros_like(z)
-    for m in range(z.size):
-        dz = z.astype(complex)
-        dz[m] += 1e-30j
-        g[m] = f(dz).imag / 1e-30
-    return g
+    """Exact gradient of a real-analytic function by the complex-step method (f takes a batch:
+    all len(z) perturbed points in one call)."""
+    dz = z.astype(complex) + 1e-30j * np.eye(z.size)
+    return f(dz).imag / 1e-30
 
 
 def paper_constraints(ctrl: SdmpcController, x0, u_prev, a, b):
@@ -109,9 +114,10 @@ def test_local_qp_satisfies_kkt_conditions(fleet, seed):
     x0, u_prev, assumed, ref = random_problem(rng, fleet, 1)
     res = ctrl.step(x0, u_prev, assumed, ref)
     qp = ctrl.qp
-    z = qp.solution  # the whole decision vector: states x(1..H), then inputs u(0..H-1)
+    z = qp.solution  # the whole decision vector: the inputs, axis-major [u_x(0..H-1); u_y(0..H-1)]
     assert not res.fallback
-    np.testing.assert_array_equal(res.inputs.ravel(), z[-2 * ctrl.horizon:])
+    assert qp.split  # diagonal weights: (8) is solved as one problem per axis
+    np.testing.assert_array_equal(res.inputs.T.ravel(), z)
     d, v = qp.duals(), qp.vectors
     # Stationarity: P z + c + A'y + G'(z_u - z_l) + (z_bu - z_bl) = 0.
     grad = qp.p @ z + v["c"] + qp.a.T @ d["y"] + qp.g.T @ (d["z_u"] - d["z_l"]) + (d["z_bu"] - d["z_bl"])
@@ -132,13 +138,26 @@ def affine_map(fun, n):
     return np.column_stack([fun(np.eye(n)[m]) - m0 for m in range(n)]), m0
 
 
-@pytest.mark.parametrize("seed", range(4))
-def test_local_qp_matches_an_active_set_solve_of_7_and_8_written_from_the_paper(fleet, seed):
+def coupled_weights(fleet):
+    """The fleet with full (non-diagonal) SDMPC weights: the axes no longer decouple."""
+    ctrl = fleet.controller
+    sd = dataclasses.replace(ctrl.sdmpc, q_formation=np.array([[10.0, 4.0], [4.0, 6.0]]),
+                             r_input=np.array([[0.01, 0.004], [0.004, 0.02]]))
+    return dataclasses.replace(fleet, controller=dataclasses.replace(ctrl, sdmpc=sd))
+
+
+@pytest.mark.parametrize(("seed", "weights"), [(0, "diagonal"), (1, "diagonal"), (2, "diagonal"),
+                                               (3, "diagonal"), (4, "full"), (5, "full")])
+def test_local_qp_matches_an_active_set_solve_of_7_and_8_written_from_the_paper(fleet, seed, weights):
     """Independent answer: the literal cost (7) and constraints (8), turned into matrices by
-    exact complex-step derivatives and affine read-off, solved by quadprog (Goldfarb-Idnani)."""
+    exact complex-step derivatives and affine read-off, solved by quadprog (Goldfarb-Idnani).
+    With diagonal weights (8) is solved per axis, with full ones as one problem."""
     rng = np.random.default_rng(200 + seed)
     index = (seed + 2) % fleet.n
+    if weights == "full":
+        fleet = coupled_weights(fleet)
     ctrl = SdmpcController(index, fleet)
+    assert ctrl.qp.split == (weights == "diagonal")
     x0, u_prev, assumed, ref = random_problem(rng, fleet, index)
     res = ctrl.step(x0, u_prev, assumed, ref)
     a, b = RobotModel(fleet.robot.mass_kg, fleet.robot.damping_ns_per_m).discrete(fleet.controller.ts_s)
