@@ -242,7 +242,6 @@ class AxisQP:
         self._vectors = tuple({"c": self.c[v], "b": self.b[e], "h_l": self.h_l[i], "h_u": self.h_u[i]}
                               for v, e, i in self._parts)
         self._solvers: list[piqp.DenseSolver | None] = [None] * len(self._parts)
-        self._z = np.empty(n)
 
     def _setup(self, part: int) -> piqp.DenseSolver:
         v, e, i = self._parts[part]
@@ -260,7 +259,7 @@ class AxisQP:
         """Solve with the current c, b, h_l, h_u. ``z`` of the result is a new (n,) array;
         iterations and PIQP's time are summed over the parts; the status is the first failed
         part's (or PIQP_SOLVED)."""
-        iterations, time_us, failed, z = 0, 0.0, None, self._z
+        iterations, time_us, failed, xs = 0, 0.0, None, []
         for part, solver in enumerate(self._solvers):
             if solver is None:
                 solver = self._solvers[part] = self._setup(part)
@@ -274,14 +273,14 @@ class AxisQP:
             if status != piqp.PIQP_SOLVED:
                 failed = failed or status.name
                 self._solvers[part] = None  # PIQP's state after a failure is not trusted: set up again
-                continue
-            z[self._parts[part][0]] = result.x
-        if failed is None and not math.isfinite(z @ z):  # a NaN or inf anywhere makes the sum so
+            xs.append(result.x)  # a read-only view of the solver's memory
+        if failed is None:
+            z = np.concatenate(xs)  # the copy
+            if math.isfinite(z @ z):  # a NaN or inf anywhere makes the sum so
+                return QPResult(True, "PIQP_SOLVED", z, iterations, time_us)
             failed = "NOT_FINITE"
             self._solvers = [None] * len(self._parts)
-        if failed is not None:
-            return QPResult(False, failed, None, iterations, time_us)
-        return QPResult(True, "PIQP_SOLVED", z.copy(), iterations, time_us)
+        return QPResult(False, failed, None, iterations, time_us)
 
     @property
     def parts(self) -> tuple[tuple[piqp.DenseSolver | None, dict[str, np.ndarray]], ...]:

@@ -173,11 +173,13 @@ class SdmpcController:
         # O(k) = Δ_i(k) - (1/N) sum_j Δ_j(k) (what (7) depends on; both one product per step).
         self._others = np.ones(n)
         self._others[index] = 0.0
-        self._offset_weights = -np.full(n, 1.0 / n)
-        self._offset_weights[index] += 1.0
+        weights = -np.full(n, 1.0 / n)
+        weights[index] += 1.0
+        self._offset_weights = np.kron(weights[:, None], np.eye(2))  # (2N, 2): O(k) = offsets(k) @ this
         n_k = 2 * (h + 1)
         self._data = np.zeros(3 * n_k + 9)
         self._s, self._com, self._o = (self._data[j * n_k : (j + 1) * n_k] for j in range(3))
+        self._o_k = self._o.reshape(h + 1, 2)  # a view
         self._data[-1] = 1.0
         self._tail = self._data[-9:]  # [x0; d; u_prev; 1] = [e; u_prev; 1]
         self._c_map = np.hstack([*self._linear_term_matrices(h, c_from_g), c_from_e,
@@ -254,7 +256,7 @@ class SdmpcController:
         qp = self.qp
         np.matmul(self._others, assumed.reshape(self.n, -1), out=self._s)
         self._com[:] = reference.com.reshape(-1)
-        np.matmul(self._offset_weights, reference.offsets, out=self._o.reshape(-1, 2))
+        np.matmul(reference.offsets.reshape(self.horizon + 1, -1), self._offset_weights, out=self._o_k)
         tail = self._tail
         np.concatenate((x0, self._no_force if d is None else d, u_prev), out=tail[:8])
         np.matmul(self._c_map, self._data, out=qp.c)
