@@ -630,6 +630,9 @@ class AgentNode:
         those the reference would be timed with there (no plan is taken in between)."""
         _, frame, scans = self._nav_held
         self._nav_held = None
+        if not self.lockstep:  # in real time the simulator sends frame k's scans after the frame
+            self._take_scans()
+            scans = {key: scan for key, scan in self._scan_held.items() if scan.k <= frame.k}
         self._refs[frame.k + 1] = self._navigate(frame, scans, frame.k + 1, self._predicted_positions())
 
     @property

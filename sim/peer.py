@@ -155,6 +155,13 @@ class SimNode:
         self.held = [Command(i, -1, CommandMode.VELOCITY, np.zeros(2), np.zeros(2)) for i in range(self.n)]
         self._robot_of_key = {keys.cmd(name, rid): i for i, rid in enumerate(fleet.ids)}
         self.realtime = realtime
+        # In real time with the navigation made ahead (navigation.reference_ahead), nobody uses
+        # frame k's scans before command k is out: the frame goes first, at its instant, and the
+        # scans after it (computing and sending them took ~1.2 ms per frame, five 180-beam
+        # scanners). Otherwise (and in lockstep, whose runs must not depend on arrival order)
+        # the scans go first: the navigation of frame k uses them at once.
+        nav = fleet.navigation
+        self.scans_after_frame = realtime and nav is not None and nav.reference_ahead
         self.last_rx: list[tuple[Command, float] | None] = [None] * self.n  # newest command, its arrival [s]
         self.watchdog_stops = 0  # robot-steps stopped by the drive watchdog (no command for too long)
         self.recorder = Recorder(scenario, self.sim.positions, self.sim.velocities)
@@ -175,12 +182,8 @@ class SimNode:
         for r in self.missions.take():  # the operator's newer mission replaces the scenario's
             if isinstance(r.msg, Mission) and r.msg.revision > self.mission_revision:
                 self.mission, self.mission_revision = np.array(r.msg.waypoints_m), r.msg.revision
-        for i, kind, key in self.sensor_keys:  # scans first: they belong to this frame
-            sensor = (self.sim.scanners if kind == "scanner" else self.sim.infrared)[i]
-            ranges = self.sim.scan(i, kind)
-            ranges = np.where(np.isfinite(ranges), np.minimum(ranges, sensor.max_range_m), sensor.max_range_m)
-            self.bus.publish(key, Scan(i, k, self.sim.t_s + self.clock_offset_s, sensor.max_range_m,
-                                       sensor.angles_rad, ranges))
+        if not self.scans_after_frame:  # scans first: the navigation of this frame waits for them
+            self._publish_scans(k)
         frame = pose_frame(self.sim)
         if self.clock_offset_s:
             frame = dataclasses.replace(frame, capture_time_s=frame.capture_time_s + self.clock_offset_s)
@@ -200,7 +203,18 @@ class SimNode:
                 k, frame.capture_time_s, pose6, twist6, plate.normal_force_n,
                 np.zeros((self.n, 2)), plate.active,
             ))
+        if self.scans_after_frame:
+            self._publish_scans(k)
         return frame
+
+    def _publish_scans(self, k: int) -> None:
+        """Every sensor's scan of the current state, stamped with step k."""
+        for i, kind, key in self.sensor_keys:
+            sensor = (self.sim.scanners if kind == "scanner" else self.sim.infrared)[i]
+            ranges = self.sim.scan(i, kind)
+            ranges = np.where(np.isfinite(ranges), np.minimum(ranges, sensor.max_range_m), sensor.max_range_m)
+            self.bus.publish(key, Scan(i, k, self.sim.t_s + self.clock_offset_s, sensor.max_range_m,
+                                       sensor.angles_rad, ranges))
 
     def commands_in(self) -> bool:
         """Take arrived commands of this step; True once every robot's is there."""

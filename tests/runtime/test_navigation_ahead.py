@@ -142,3 +142,28 @@ def test_without_reference_ahead_reference_k_goes_out_in_step_k_before_any_plan(
         kinds = [(type(m).__name__, m.k) for _, m in msgs if isinstance(m, Reference | Plan)]
         assert kinds[0] == ("Reference", k)
         assert [x for x in kinds if x[0] == "Reference"] == [("Reference", k)]
+
+
+@pytest.mark.parametrize(("realtime", "reference_ahead", "frame_first"),
+                         [(True, True, True), (True, False, False), (False, True, False)])
+def test_the_frame_goes_before_its_scans_only_in_real_time_with_the_reference_made_ahead(
+        realtime, reference_ahead, frame_first):
+    """In real time with reference_ahead no one uses frame k's scans before command k, so the
+    simulator sends the frame at its instant and the scans after it; in-step navigation (and
+    lockstep, which must not depend on arrival order) gets the scans first."""
+    base = load_scenario("plate_transport")
+    nav = dataclasses.replace(base.fleet.navigation, reference_ahead=reference_ahead)
+    scenario = dataclasses.replace(base, fleet=dataclasses.replace(base.fleet, navigation=nav), plate=None)
+    fleet = scenario.fleet
+    hub = MemoryHub(ts_s=fleet.controller.ts_s)
+    decoder = Decoder.for_fleet(fleet)
+    listener = hub.connect(decoder).subscribe(f"{keys.fleet_root(fleet.name)}/**", depth=1000)
+    world = SimNode(scenario, hub.connect(decoder), realtime=realtime)
+    try:
+        world.publish_frame()
+        kinds = [type(r.msg).__name__ for r in listener.take() if isinstance(r.msg, PoseFrame | Scan)]
+    finally:
+        world.close()
+    assert sorted(kinds) == ["PoseFrame"] + ["Scan"] * len(world.sensor_keys)
+    assert len(world.sensor_keys) == fleet.n  # every robot's scanner
+    assert (kinds[0] == "PoseFrame") == frame_first
