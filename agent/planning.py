@@ -27,7 +27,6 @@ from contract.geometry import (
     EPS_M,
     convex_hull,
     cross2,
-    depth_in_convex,
     expand_polygon,
     halfplanes,
     minkowski_sum_convex,
@@ -188,7 +187,9 @@ class _Obstacles:
         """(M, P) depth of each point in each polygon."""
         if not self.polys:
             return np.zeros((len(points_m), 0))
-        return np.stack([depth_in_convex(points_m, p) for p in self.polys], axis=1)
+        # depth_in_convex with the half-planes built once (the same numbers, without rebuilding them)
+        p = np.asarray(points_m, dtype=float)
+        return np.stack([np.min(c[None, :] - p @ n.T, axis=1) for n, c in self.hp], axis=1)
 
     def blocked(self, a_m: np.ndarray, b_m: np.ndarray, eps: float) -> np.ndarray:
         """(S,) bool: segment a -> b enters some polygon deeper than eps."""
@@ -391,7 +392,15 @@ def free_arc_length(
     a, b = pts[:-1], pts[1:]
     seg_len = np.diff(base)
     first = path.length_m
+    # Only polygons whose bounding box (grown by -eps if eps < 0: tol >= eps below) some segment's
+    # box touches can be entered deeper than tol; the others are skipped, the rest clipped as before.
+    margin = max(0.0, -eps)
+    seg_lo, seg_hi = np.minimum(a, b), np.maximum(a, b)
+    near = np.any(np.all(seg_hi[:, None] >= obs.lo[None] - margin, axis=2)
+                  & np.all(seg_lo[:, None] <= obs.hi[None] + margin, axis=2), axis=0)
     for k_poly, (n, c) in enumerate(obs.hp):
+        if not near[k_poly]:
+            continue
         tol = eps if depth_here[k_poly] <= eps else float(depth_here[k_poly]) + eps
         lo, _, enters = segments_clip_convex(a, b, n, c, tol)
         if np.any(enters):
