@@ -56,6 +56,11 @@ class Map:
     """
 
     def __init__(self, config: MappingConfig | None = None) -> None:
+        # Load what cluster_points uses (scipy's tree and graph modules, ~0.4 s on this VM) now,
+        # with the agent, not in the first update that sees an obstacle: that one runs in a step.
+        import scipy.sparse.csgraph  # noqa: F401
+        import scipy.spatial  # noqa: F401
+
         self.config = config or MappingConfig()
         self._polygons: list[np.ndarray] = []
         self.revision = 0  # incremented whenever the polygons change
