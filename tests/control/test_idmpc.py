@@ -8,7 +8,7 @@ import pytest
 from agent.formation_model import FormationModel, formation_input_matrix, formation_state
 from agent.idmpc import CentralController, IdmpcController
 from contract.config.scenario import load_scenario
-from tests.control.util import random_reference
+from tests.control.util import random_reference, with_idmpc
 
 
 @pytest.fixture(scope="module")
@@ -62,10 +62,15 @@ def test_condensed_prediction_matches_stepping_the_delta_u_system_17(five):
     np.testing.assert_allclose(predicted, np.concatenate(ys), atol=1e-12)
 
 
-@pytest.mark.parametrize("seed", range(3))
-def test_jacobi_iterations_reach_the_centralized_solution(five, seed):
-    """n_max = 200 Jacobi rounds with the 1/N convex combination match the central MPC."""
+@pytest.mark.parametrize(("seed", "weights"),
+                         [(0, "diagonal"), (1, "diagonal"), (2, "diagonal"), (3, "full")])
+def test_jacobi_iterations_reach_the_centralized_solution(five, seed, weights):
+    """n_max = 200 Jacobi rounds with the 1/N convex combination match the central MPC. With
+    diagonal Q, R each robot's (24) is solved per axis; with full ones (the axes coupled) whole."""
     rng = np.random.default_rng(10 + seed)
+    if weights == "full":
+        five = with_idmpc(five, q=np.array([[10.0, 3.0], [3.0, 6.0]]),
+                          r=np.array([[50.0, 10.0], [10.0, 30.0]]))
     model = FormationModel(five)
     positions, v_prev, ref = random_state(rng, five)
     central = CentralController(five, model)
@@ -73,6 +78,7 @@ def test_jacobi_iterations_reach_the_centralized_solution(five, seed):
     expected = central.step(positions, ref)
     assert not expected.fallback
     ctrls = [IdmpcController(i, five, model) for i in range(five.n)]
+    assert all(c.qp.split == (weights == "diagonal") for c in ctrls)
     for c in ctrls:
         c.reset(v_prev)
     run_jacobi(ctrls, 0, positions, ref, rounds=200)
