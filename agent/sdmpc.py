@@ -20,9 +20,10 @@ matrix links u_x and u_y and the problem is two independent problems of H inputs
 (:class:`agent.qp.AxisQP` checks this and otherwise solves the whole; nothing else in (8)
 couples the axes: no collision or friction constraint is part of the local QP). P, the
 constraint matrices and the maps from the step's data to c and the bounds are built once in
-:meth:`SdmpcController.__init__`; a step is four matrix-vector products and the solves.
+:meth:`SdmpcController.__init__`; a step is five small matrix products and the solves.
 Measured against the sparse form (the states as variables, PIQP's sparse solver, both axes in
-one problem): 1.5x faster at H = 20 (docs/benchmarks.md, issue 20). The k = t term of (7) does
+one problem), side by side: PIQP 1.4x and the whole call 1.35x faster at H = 20
+(docs/benchmarks.md, issue 20). The k = t term of (7) does
 not depend on U and is dropped.
 
 Offset-free option (``controller.offset_free.sdmpc``, off by default): with an estimate d of
@@ -162,8 +163,8 @@ class SdmpcController:
         # Velocity rows: |v(k)|_inf <= v_max for k = h..H-1; equalities v(H) = 0.
         self.v_steps = np.arange(max(cfg.v_bound_from, 1), h)
         nv = len(self.v_steps)
-        vel_rows = gam[self.v_steps, 2:4].transpose(1, 0, 2).reshape(2 * nv, 2 * h)  # rows (axis, k)
-        g = np.vstack([diff[:h], vel_rows[:nv], diff[h:], vel_rows[nv:]])  # x rows, then y rows
+        g_vel = gam[self.v_steps, 2:4].transpose(1, 0, 2).reshape(2 * nv, 2 * h)  # rows (axis, k)
+        g = np.vstack([diff[:h], g_vel[:nv], diff[h:], g_vel[nv:]])  # x rows, then y rows
         a_eq = gam[h, 2:4]  # (2, 2H)
         self.qp = AxisQP(p, a_eq, g, ctrl.solver, x_l=np.full(2 * h, -self.u_max),
                          x_u=np.full(2 * h, self.u_max))
