@@ -312,13 +312,15 @@ def compute_floor(scheme: str, iterations: int | None, duration_s: float, workdi
             traffic[now["k"]] += (1, len(data))
             _send(key, data, mtype)
         a.bus._send = send
-    solve = qp_module.DenseQP.solve
+    solves = {cls: cls.solve for cls in (qp_module.DenseQP, qp_module.AxisQP)}  # central; SDMPC, IDMPC
 
-    def timed_solve(self, **vectors):
-        t0 = time.perf_counter()
-        res = solve(self, **vectors)
-        qp_calls.append((now["k"], res.solve_time_us * 1e-6, time.perf_counter() - t0))
-        return res
+    def timed_qp(solve):
+        def timed_solve(self, **vectors):
+            t0 = time.perf_counter()
+            res = solve(self, **vectors)
+            qp_calls.append((now["k"], res.solve_time_us * 1e-6, time.perf_counter() - t0))
+            return res
+        return timed_solve
 
     def timed(gen, k: int, i: int):
         while True:
@@ -345,7 +347,8 @@ def compute_floor(scheme: str, iterations: int | None, duration_s: float, workdi
                 seen += 1
         raise RuntimeError(f"no {kind} #{nth} published")
 
-    qp_module.DenseQP.solve = timed_solve
+    for cls, solve in solves.items():
+        cls.solve = timed_qp(solve)
     try:
         for k in range(steps):
             now["k"] = k
@@ -356,7 +359,8 @@ def compute_floor(scheme: str, iterations: int | None, duration_s: float, workdi
                             for i, (a, f) in enumerate(zip(agents, frames, strict=True))])
             world.advance()
     finally:
-        qp_module.DenseQP.solve = solve
+        for cls, solve in solves.items():
+            cls.solve = solve
     for a in agents:
         a.close()
     world.close()

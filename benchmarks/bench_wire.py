@@ -12,6 +12,7 @@ Run: ``.venv/bin/python benchmarks/bench_wire.py [--hops 2000]``. Prints a markd
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import platform
 import subprocess
@@ -63,7 +64,10 @@ def bench_codec() -> list[tuple[str, int, float, float]]:
     for name, msg in sample_messages().items():
         data = encode(msg, fleet=FLEET, seq=1, send_time_s=0.0)
         enc_us = _per_call_us(lambda m=msg: encode(m, fleet=FLEET, seq=1, send_time_s=0.0))
-        dec_us = _per_call_us(lambda d=data: dec.decode(d))
+        # Distinct messages (their sequence numbers differ): the decoder keeps the last 64 it
+        # decoded, and the same bytes again would be a look-up, not a decode.
+        distinct = itertools.cycle([encode(msg, fleet=FLEET, seq=s, send_time_s=0.0) for s in range(4096)])
+        dec_us = _per_call_us(lambda it=distinct: dec.decode(next(it)))
         rows.append((name, len(data), enc_us, dec_us))
     return rows
 
