@@ -16,16 +16,22 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
+from pathlib import Path as FsPath
 
 import numpy as np
 
-from agent.formation import FormationScaler, footprint_m
-from agent.mapping import Map
-from agent.planning import _EXPANDED, Path, free_arc_length, path_blocked, plan
-from agent.timing import TrajectoryTimer
-from contract.geometry import expand_polygon
-from tests.agent.rangescan import scan
+# The scanner model of the agent tests lives under tests/: importable from the checkout's root
+# also when this runs as `palanquin bench navigation` (whose sys.path starts at the venv's bin)
+sys.path.insert(0, str(FsPath(__file__).resolve().parents[1]))
+
+from agent.formation import FormationScaler, footprint_m  # noqa: E402
+from agent.mapping import Map  # noqa: E402
+from agent.planning import _EXPANDED, Path, free_arc_length, path_blocked, plan  # noqa: E402
+from agent.timing import TrajectoryTimer  # noqa: E402
+from contract.geometry import expand_polygon  # noqa: E402
+from tests.agent.rangescan import scan  # noqa: E402
 
 FIVE = np.array([[-0.8, 0.5], [-0.8, -0.5], [0.8, -0.5], [0.8, 0.5], [0.0, 0.0]])
 
