@@ -111,6 +111,7 @@ class DenseQP:
         solver.settings.eps_duality_gap_abs = self.settings.eps_gap_abs
         solver.settings.eps_duality_gap_rel = self.settings.eps_gap_rel
         solver.settings.max_iter = self.settings.max_iter
+        solver.settings.preconditioner_iter = self.settings.preconditioner_iter
         solver.settings.compute_timings = True
         solver.settings.verbose = False
         v = self._vectors
@@ -250,6 +251,7 @@ class AxisQP:
         st.eps_abs, st.eps_rel = cfg.eps_abs, cfg.eps_rel
         st.eps_duality_gap_abs, st.eps_duality_gap_rel = cfg.eps_gap_abs, cfg.eps_gap_rel
         st.max_iter, st.compute_timings, st.verbose = cfg.max_iter, True, False
+        st.preconditioner_iter = cfg.preconditioner_iter
         solver.setup(P=np.ascontiguousarray(self.p[v, v]), A=np.ascontiguousarray(self.a[e, v]),
                      G=np.ascontiguousarray(self.g[i, v]), x_l=self.x_l[v], x_u=self.x_u[v],
                      **self._vectors[part])

@@ -105,6 +105,11 @@ class SolverConfig:
     eps_gap_abs: float = 1e-8  # duality gap
     eps_gap_rel: float = 1e-9
     max_iter: int = 100  # a healthy solve takes 10-25 iterations; more means trouble
+    # PIQP's Ruiz equilibration passes at every update (PIQP's default 10). The local problems
+    # are scaled by construction (one robot's horizon, weights 0.01-50): with 0, 13.7-16.3
+    # instead of 17.5-18.4 interior-point iterations on the closed-loop SDMPC solves of
+    # plate_transport and formation_acquisition, 18-21 % less PIQP time (docs/benchmarks.md).
+    preconditioner_iter: int = 0
 
 
 @dataclass(frozen=True)
@@ -466,6 +471,7 @@ def _parse_controller(s: Section, robots: tuple[RobotSpec, ...]) -> ControllerCo
         eps_gap_abs=so.number("eps_gap_abs", sod.eps_gap_abs, gt=0.0, le=1e-2),
         eps_gap_rel=so.number("eps_gap_rel", sod.eps_gap_rel, gt=0.0, le=1e-2),
         max_iter=so.integer("max_iter", sod.max_iter, ge=1, le=10_000),
+        preconditioner_iter=so.integer("preconditioner_iter", sod.preconditioner_iter, ge=0, le=100),
     )
     so.done()
     offset_free = _parse_offset_free(s.section("offset_free", {}))
