@@ -22,8 +22,8 @@ couples the axes: no collision or friction constraint is part of the local QP). 
 constraint matrices and the maps from the step's data to c and the bounds are built once in
 :meth:`SdmpcController.__init__`; a step is five small matrix products and the solves.
 Measured against the sparse form (the states as variables, PIQP's sparse solver, both axes in
-one problem), side by side: PIQP 1.4x and the whole call 1.35x faster at H = 20
-(docs/benchmarks.md, issue 20). The k = t term of (7) does
+one problem), side by side at H = 20: the call 1.35x faster on random problems, 1.2-1.4x on the
+solves of closed-loop runs (docs/benchmarks.md, issue 20). The k = t term of (7) does
 not depend on U and is dropped.
 
 Offset-free option (``controller.offset_free.sdmpc``, off by default): with an estimate d of
