@@ -188,9 +188,8 @@ class AxisQP:
     The vectors c, b, h_l, h_u are this object's own arrays, written in place by the caller
     before :meth:`solve` (their shapes are therefore fixed; b, h_l, h_u are consecutive views
     of ``bounds``); each solver is handed views of their halves, so a step copies nothing on
-    the way in. Everything else is as in
-    :class:`DenseQP`: set up on the first solve and again after a failure, keywords always,
-    status as data.
+    the way in. Everything else is as in :class:`DenseQP`: set up on the first solve and again
+    after a failure, keywords always, status as data.
 
     Parameters
     ----------
