@@ -35,8 +35,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     c = what.add_parser("scale", help="both schemes and the central MPC for N robots (formation_acquisition)")
     c.add_argument("--robots", type=NumberList(ge=2, le=ROBOTS_MAX, integer=True), default="3,5,10,15,20",
                    help="comma-separated N (3-20 measured)")
-    c.add_argument("--steps", type=Number(ge=1, le=10_000, integer=True), default=25,
-                   help="lockstep steps per scheme and N")
+    c.add_argument("--steps", type=Number(ge=6, le=10_000, integer=True), default=25,
+                   help="lockstep steps per scheme and N (the first 5 are left out)")
     c.add_argument("--shape", default="grid", choices=("grid", "ring", "two_rows"))
     c.add_argument("--plot", type=Path, help="also write the pictures against N to this PNG")
     c.add_argument("--json", action="store_true", help="print JSON instead of a table")
