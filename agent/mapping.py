@@ -108,8 +108,13 @@ class Map:
 
         # 1. points near known polygons add nothing
         known = np.zeros(len(pts), dtype=bool)
+        absorb = self.config.absorb_m
         for poly in self._polygons:
-            known |= distance_to_convex(pts, poly) <= self.config.absorb_m
+            # only points within the polygon's bounding box grown by absorb_m can be that close
+            box = (pts >= poly.min(axis=0) - absorb) & (pts <= poly.max(axis=0) + absorb)
+            near = ~known & np.all(box, axis=1)
+            if near.any():
+                known[near] = distance_to_convex(pts[near], poly) <= absorb
         self.points_absorbed += int(np.sum(known))
         pts = pts[~known]
         if len(pts) == 0:
@@ -202,8 +207,12 @@ class Map:
         merged_any = True
         while merged_any:
             merged_any = False
+            lo, hi = piece.min(axis=0), piece.max(axis=0)
             for k, poly in enumerate(self._polygons):
-                if convex_distance(piece, poly) > cfg.merge_distance_m:
+                # the bounding boxes' distance is a lower bound of the polygons' distance
+                gap = np.maximum(np.maximum(poly.min(axis=0) - hi, lo - poly.max(axis=0)), 0.0)
+                merge = cfg.merge_distance_m
+                if np.hypot(*gap) > merge or convex_distance(piece, poly) > merge:
                     continue
                 hull = convex_hull(np.concatenate([piece, poly]))
                 union = polygon_area(piece) + polygon_area(poly) - convex_intersection_area(piece, poly)

@@ -207,8 +207,10 @@ class Navigator:
         if polygons:
             # The reference waits where the formation, at the larger of its planned and its
             # measured size, would not fit: robots that lag behind a shrink are not sent on.
-            here = footprint_m(self.offsets_m, max(state.scale, self.measured_scale(positions_m)),
-                               self.radius_m, 0.5 * self.cfg.margin_m)
+            # (the scale rounded up to a hundredth: at most 5 mm larger, and the expanded map is
+            # computed once per hundredth instead of every step)
+            scale = np.ceil(max(state.scale, self.measured_scale(positions_m)) * 100.0 - 1e-9) / 100.0
+            here = footprint_m(self.offsets_m, scale, self.radius_m, 0.5 * self.cfg.margin_m)
             stop = free_arc_length(self.timer.path, self.timer.sigma_m, polygons, here)
         com = self.timer.step(formation_error_m, tracking_error_m, scale_rate_per_s=state.rates_per_s,
                               stop_at_m=stop)

@@ -206,7 +206,8 @@ class _Obstacles:
 
 def _escape_point(start: np.ndarray, obs: _Obstacles, eps: float) -> np.ndarray | None:
     """Nearest point just outside every expanded polygon containing ``start``, reachable by a
-    straight segment that enters no other polygon; None if there is none."""
+    straight segment that enters no other polygon and goes no deeper into a containing one than
+    ``start`` is; None if there is none."""
     depth = obs.depth(start[None])[0]
     containing = np.flatnonzero(depth > eps)
     cands = []
@@ -216,9 +217,16 @@ def _escape_point(start: np.ndarray, obs: _Obstacles, eps: float) -> np.ndarray 
         cands.append(start[None] + (c - n @ start + ESCAPE_MARGIN_M)[:, None] * n)
     q = np.concatenate(cands)
     free = np.all(obs.depth(q) <= eps, axis=1)
+    # never deeper on the way out: leaving one polygon through a far edge line can cross the
+    # interior of a containing polygon (the waiting rule, free_arc_length, would never let the
+    # reference follow it)
+    start_q = np.repeat(start[None], len(q), axis=0)
+    for k in containing:
+        n, c = obs.hp[k]
+        free &= ~segments_clip_convex(start_q, q, n, c, float(depth[k]) + eps)[2]
     others = [k for k in range(len(obs.polys)) if k not in set(containing.tolist())]
     sub = _Obstacles([obs.polys[k] for k in others])
-    free &= ~sub.blocked(np.repeat(start[None], len(q), axis=0), q, eps)
+    free &= ~sub.blocked(start_q, q, eps)
     if not np.any(free):
         return None
     q = q[free]
@@ -352,13 +360,17 @@ def path_blocked(
     moving = np.hypot(*(b - a).T) > 0
     if np.any(obs.blocked(a[1:][moving[1:]], b[1:][moving[1:]], eps)):
         return True
-    # First segment: polygons that already contain the first point are being left (the
-    # planner's escape segment); only the others can block it.
+    # First segment: a polygon that already contains the first point at depth d0 (the planner's
+    # escape segment, or a map that grew around the formation) blocks it only if it leads deeper
+    # than d0 + eps; the same rule as free_arc_length's, so a path that the waiting rule would
+    # never let the reference follow is replanned rather than waited on for ever.
     if not moving[0]:
         return False
-    outside = obs.depth(pts[:1])[0] <= eps
-    sub = _Obstacles([p for p, o in zip(obs.polys, outside, strict=True) if o])
-    return bool(sub.blocked(a[:1], b[:1], eps)[0])
+    depth0 = obs.depth(pts[:1])[0]
+    for (n, c), d0 in zip(obs.hp, depth0, strict=True):
+        if segments_clip_convex(a[:1], b[:1], n, c, eps if d0 <= eps else float(d0) + eps)[2][0]:
+            return True
+    return False
 
 
 def free_arc_length(

@@ -10,8 +10,11 @@ about the start, so goals lie on any side of the (non-rotating) formation.
 Fairness, checked for every world before it is returned: the start and the goal are clear of
 every obstacle by the nominal formation's footprint, and the project's own planner
 (:func:`agent.planning.plan`) finds a path on the *true* map with the clearance the navigator
-plans with at the minimum scale (:func:`agent.formation.footprint_m`). A draw that fails is
-replaced by the next draw of the same seed's stream, so a seed always names the same world.
+plans with at the minimum scale (:func:`agent.formation.footprint_m`), widened by what the
+fleet's map may overstate a surface by (its ``mapping.pad_m`` plus 3 sigma of the scan noise):
+a gap that only the true map leaves open is closed on every map the fleet can build (issue 15's
+"unreachable" world). A draw that fails is replaced by the next draw of the same seed's stream,
+so a seed always names the same world.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from contract.config.loader import resolve
 
 FEATURES = ("block", "passage", "dead_end", "u_trap", "s_bend")
 WALL_M = 0.2  # thickness of generated walls [m]
+SCAN_NOISE_M = 0.01  # range noise (1 sigma) of the worlds' scanners [m]
 
 
 @dataclass(frozen=True)
@@ -62,7 +66,7 @@ class World:
                               for n, p in self.obstacles],
             },
             "sensors": {"scanner": {"robots": list(fleet.ids), "fov_deg": 360.0, "beams": beams,
-                                    "max_range_m": 4.0, "noise_std_m": 0.01}},
+                                    "max_range_m": 4.0, "noise_std_m": SCAN_NOISE_M}},
         }
         if dt_s is not None:
             doc["physics"] = {"dt_s": dt_s}
@@ -74,7 +78,8 @@ def _box(x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
 
 
 def generate(seed: int, fleet: FleetConfig, *, length_m: float = 9.0, half_width_m: float = 3.0,
-             features: int | None = None, max_draws: int = 200) -> World:
+             features: int | None = None, kinds: tuple[str, ...] | None = None,
+             max_draws: int = 200) -> World:
     """A fair world for ``fleet`` (which needs a navigation section), deterministic in ``seed``.
 
     Parameters
@@ -87,22 +92,29 @@ def generate(seed: int, fleet: FleetConfig, *, length_m: float = 9.0, half_width
         The arena before rotation: start at x = 0, goal at x = length_m, walls at |y| = half_width.
     features : int, optional
         How many features (default: one or two, drawn).
+    kinds : tuple of str, optional
+        The features themselves, in order from the start (default: drawn); overrides ``features``.
     """
     nav = fleet.navigation
     if nav is None:
         raise ValueError(f"fleet {fleet.source}: generated worlds need a navigation section")
     r = 0.5 * fleet.robot.diameter_m
-    tight = footprint_m(fleet.offsets_m, nav.scaling.min_scale, r, nav.margin_m)
+    # The map may overstate a surface by its padding plus the scan noise (3 sigma): a gap that only
+    # the true map leaves open is closed on the map the fleet can build, so fair means passable on that.
+    over = nav.mapping.pad_m + 3.0 * SCAN_NOISE_M
+    tight = footprint_m(fleet.offsets_m, nav.scaling.min_scale, r, nav.margin_m + over)
     nominal = footprint_m(fleet.offsets_m, 1.0, r, nav.margin_m)
+    if kinds is not None and (not kinds or set(kinds) - set(FEATURES)):
+        raise ValueError(f"kinds: expected one or more of {', '.join(FEATURES)}, got {kinds}")
     rng = np.random.default_rng(seed)
     for _ in range(max_draws):
-        world = _draw(rng, seed, fleet, tight, nominal, length_m, half_width_m, features)
+        world = _draw(rng, seed, fleet, tight, nominal, length_m, half_width_m, features, kinds)
         if world is not None:
             return world
     raise RuntimeError(f"seed {seed}: no fair world in {max_draws} draws")
 
 
-def _draw(rng, seed, fleet, tight, nominal, length, half, n_features) -> World | None:
+def _draw(rng, seed, fleet, tight, nominal, length, half, n_features, fixed_kinds) -> World | None:
     # The layout is drawn in a frame whose x axis points from the start to the goal and then
     # rotated by `angle`; the formation does not rotate, so a passage's width is measured
     # against the footprint's extent along the wall (local y, world direction u).
@@ -111,14 +123,17 @@ def _draw(rng, seed, fleet, tight, nominal, length, half, n_features) -> World |
     rot = np.array([[c, -s], [s, c]])
     u = rot @ np.array([0.0, 1.0])
     r = 0.5 * fleet.robot.diameter_m
-    tight_ext = float(np.ptp(tight @ u))  # smallest formation with its margin, along the wall
+    tight_ext = float(np.ptp(tight @ u))  # smallest formation, margin and map overstatement, along the wall
     bodies_ext = float(np.ptp(fleet.offsets_m @ u)) + 2.0 * r  # the nominal formation's bodies
     nominal_ext = float(np.max(np.ptp(nominal, axis=0)))  # any direction, with its margin
-    lo, hi = tight_ext + 0.05, bodies_ext - 0.02
+    lo, hi = tight_ext + 0.02, bodies_ext - 0.02
     if hi <= lo:
         return None
     n = int(n_features if n_features is not None else rng.integers(1, 3))
     kinds = tuple(str(k) for k in rng.choice(FEATURES, size=n, replace=True))
+    if fixed_kinds is not None:
+        kinds, n = tuple(fixed_kinds), len(fixed_kinds)
+    size = min(1.0, length / 9.0)  # U-traps shrink with a shorter arena
     obstacles: list[tuple[str, np.ndarray]] = []
     xs = np.linspace(2.2, length - 2.2, n + 2)[1:-1] if n > 1 else [0.5 * length]
     for j, (kind, x) in enumerate(zip(kinds, xs, strict=True)):
@@ -145,7 +160,7 @@ def _draw(rng, seed, fleet, tight, nominal, length, half, n_features) -> World |
                 obstacles[-2 + i] = (name, p)
         elif kind == "u_trap":
             inner = rng.uniform(nominal_ext + 0.3, nominal_ext + 1.0)
-            depth = rng.uniform(2.0, 3.5)
+            depth = rng.uniform(2.0, 3.5) * size
             y = rng.uniform(-0.3, 0.3)
             x0 = x - 0.5 * depth
             top, bottom = y + inner / 2, y - inner / 2
@@ -184,14 +199,20 @@ def _draw(rng, seed, fleet, tight, nominal, length, half, n_features) -> World |
 
 
 def write_worlds(seeds: list[int], out: Path, fleet_name: str = "five_maze_lead_in", *,
-                 duration_s: float = 90.0, beams: int = 180) -> list[Path]:
-    """Write one scenario file per seed into ``out``; return their paths."""
+                 duration_s: float = 90.0, beams: int = 180, length_m: float = 9.0,
+                 half_width_m: float = 3.0, features: int | None = None, cycle: bool = False) -> list[Path]:
+    """Write one scenario file per seed into ``out``; return their paths (see :func:`generate`).
+
+    ``cycle``: seed s gets the one feature ``FEATURES[s % 5]`` (a batch of consecutive seeds
+    holds every kind equally often) instead of drawn ones."""
     fleet_path = resolve(fleet_name, "fleets")
     fleet = load_fleet(fleet_path)
     out.mkdir(parents=True, exist_ok=True)
     files = []
     for seed in seeds:
-        w = generate(seed, fleet)
+        kinds = (FEATURES[seed % len(FEATURES)],) if cycle else None
+        w = generate(seed, fleet, length_m=length_m, half_width_m=half_width_m, features=features,
+                     kinds=kinds)
         path = out / f"world_{seed}.yaml"
         ref = fleet_name if not Path(fleet_name).suffix else str(fleet_path.resolve())
         path.write_text(yaml.safe_dump(w.scenario(ref, fleet, duration_s, beams=beams), sort_keys=False))
