@@ -90,6 +90,9 @@ class Navigator:
         self.goal_m = mission[-1]
         self.no_path = False  # the last plan found no path to the goal (unreachable as mapped)
         self.lead_in_misses = 0  # replans that had no room to brake before the new path turns
+        self.held_replans = 0  # replans forced because the waiting rule would hold the reference for ever
+        self._held_steps = 0  # consecutive steps the reference has been held at rest by the waiting rule
+        self._held_limit = max(int(round(cfg.held_s / ts)), 1)
 
     @property
     def planner_failures(self) -> int:
@@ -120,12 +123,12 @@ class Navigator:
         if not timer.config.replan_lead_in:
             # Off (the default): a new path starts where the reference is (not at the measured
             # COM), and the reference continues from its own position at its speed, without a step.
-            if rp.path is not None and not rp.blocked(timer.remaining_path(), polygons):
+            if rp.path is not None and not self._held() and not rp.blocked(timer.remaining_path(), polygons):
                 return False
             return self._follow_new_path(timer.position_m if rp.path is not None else com_m, polygons)
         if rp.path is None:  # the first path starts at the measured COM, the reference at rest
             return self._follow_new_path(com_m, polygons)
-        if not rp.blocked(timer.remaining_path(after_junction=True), polygons):
+        if not self._held() and not rp.blocked(timer.remaining_path(after_junction=True), polygons):
             return False
         free = free_arc_length(timer.path, timer.sigma_m, polygons, rp.path_clearance_m,
                                sides=rp.sides) - timer.sigma_m
@@ -155,6 +158,17 @@ class Navigator:
             self.lead_in_misses += 1
         rp.accept(new, clearance)
         timer.set_path(new, lead_in_m=lead)
+        return True
+
+    def _held(self) -> bool:
+        """True (once, then the count restarts) when the waiting rule has held the reference at
+        rest for ``navigation.held_s`` with the formation already at its smallest: it would never let
+        go (a map that grew into the lead-in, which the replanner does not check, or a path the
+        measured formation does not fit), so the path counts as blocked."""
+        if self._held_steps < self._held_limit:
+            return False
+        self._held_steps = 0
+        self.held_replans += 1
         return True
 
     def measured_scale(self, positions_m: np.ndarray) -> float:
@@ -212,6 +226,10 @@ class Navigator:
             scale = np.ceil(max(state.scale, self.measured_scale(positions_m)) * 100.0 - 1e-9) / 100.0
             here = footprint_m(self.offsets_m, scale, self.radius_m, 0.5 * self.cfg.margin_m)
             stop = free_arc_length(self.timer.path, self.timer.sigma_m, polygons, here)
+            smallest = scale <= self.cfg.scaling.min_scale + 0.01 + 1e-9
+            at_rest = self.timer.speed_m_s == 0.0 and stop <= self.timer.sigma_m + 1e-6
+            held = smallest and at_rest and not self.timer.done
+            self._held_steps = self._held_steps + 1 if held else 0
         com = self.timer.step(formation_error_m, tracking_error_m, scale_rate_per_s=state.rates_per_s,
                               stop_at_m=stop)
         return NavigationStep(com, np.clip(state.scales, 1e-6, 1.0), new_path, map_changed)

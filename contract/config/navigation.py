@@ -120,6 +120,9 @@ class NavigationConfig:
     # path (the sensing is one T_s older); False: from frame k+1 while every robot waits for it
     reference_ahead: bool = True
     stuck_s: float = 30.0  # a formation short of its goal that has not moved 0.1 m for this long is stuck
+    # [s] the waiting rule may hold the reference of a formation at its smallest scale at rest this
+    # long; then it would never let go (the map grew into the path) and the path counts as blocked
+    held_s: float = 1.0
     mapping: MappingConfig = field(default_factory=MappingConfig)
     timing: TimingConfig = field(default_factory=TimingConfig)
     scaling: ScalingConfig = field(default_factory=ScalingConfig)
@@ -179,6 +182,7 @@ def parse_navigation(s: Section, robot_ids: tuple[str, ...], offsets_m: np.ndarr
         teammate_margin_m=s.number("teammate_margin_m", d.teammate_margin_m, ge=0.0, le=10.0),
         reference_ahead=s.boolean("reference_ahead", d.reference_ahead),
         stuck_s=s.number("stuck_s", d.stuck_s, gt=0.0, le=3600.0),
+        held_s=s.number("held_s", d.held_s, gt=0.0, le=60.0),
         mapping=_sub(s, "mapping", MappingConfig),
         timing=_sub(s, "timing", TimingConfig),
         scaling=_sub(s, "scaling", ScalingConfig),

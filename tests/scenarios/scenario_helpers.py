@@ -102,3 +102,16 @@ def in_box(points_m: np.ndarray, x0: float, y0: float, x1: float, y1: float) -> 
     """(K,) whether each point (K, 2) lies strictly inside the box [x0, x1] x [y0, y1]."""
     p = np.asarray(points_m)
     return (p[:, 0] > x0) & (p[:, 0] < x1) & (p[:, 1] > y0) & (p[:, 1] < y1)
+
+
+def run_world(path: str, scheme: str, settle_s: float = 2.0) -> dict:
+    """Run a scenario file with ``scheme`` (IDMPC with n_max = 2) until the formation has settled
+    at its goal; return what a batch asserts on: summary.json's outcome, collisions and clearance,
+    and the true positions (K+1, N, 2). A plain function of plain arguments, so a worker process
+    of a batch can run it."""
+    scenario = load_scenario(path)
+    fleet = scenario.fleet.with_scheme(scheme, SCHEMES[scheme] if scheme == "idmpc" else None)
+    result = run(dataclasses.replace(scenario, fleet=fleet), settle_s=settle_s)
+    s = summarize(result)
+    keep = ("outcome", "outcome_reason", "collisions", "collision_events", "clearance_m")
+    return {**{k: s[k] for k in keep}, "positions": result.positions, "steps": result.steps}

@@ -9,14 +9,18 @@ of the simulator's collision events, from the true positions against the true ob
 What makes the batch fit the suite: the fleet ``four_worlds`` (five_maze_lead_in's corner
 robots: the same 1.6 m x 1.0 m formation, one agent fewer), 6 m x 6 m arenas with one feature
 each (seed s gets ``FEATURES[s % 5]``: four each of block, passage, dead end, U-trap and
-S-bend), the scanner at 90 beams, and runs that end once the formation has settled at its goal.
-The robots are still the dynamic model under the MPC (only the bodies against obstacles are the
-question, so no plate). One test case per world and scheme, so that CI can spread them.
+S-bend), runs that end once the formation has settled at its goal, and two runs at a time in
+worker processes (each the whole in-process runtime). The robots are still the dynamic model
+under the MPC and the scanner has its 180 beams: at 90, sparse returns from a wall seen at a
+grazing angle fell below the mapping's cluster size, the wall stayed partly unmapped, and the
+path led a robot into it (docs/results.md). No plate: only the bodies against the obstacles are
+the question. One test case per world and scheme reports each world's outcome and clearance.
 """
 
 from __future__ import annotations
 
-import dataclasses
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -26,13 +30,13 @@ from contract.config.fleet import load_fleet
 from contract.config.loader import resolve
 from contract.config.scenario import load_scenario
 from contract.geometry import depth_in_convex, distance_to_convex
-from palanquin.evidence import summarize
-from palanquin.runner import run
 from palanquin.worlds import FEATURES, generate, write_worlds
 from sim.world import Obstacles
+from tests.scenarios.scenario_helpers import run_world
 
 SEEDS = list(range(20))
-BATCH = {"length_m": 6.0, "half_width_m": 3.0, "beams": 90, "duration_s": 90.0, "cycle": True}
+BATCH = {"length_m": 6.0, "half_width_m": 3.0, "beams": 180, "duration_s": 90.0, "cycle": True}
+WORKERS = 2  # the runs are independent: one per core
 FLEET = "four_worlds"
 
 
@@ -97,20 +101,29 @@ def _cases():
             yield pytest.param(scheme, seed, marks=marks, id=f"{scheme}-world_{seed}")
 
 
+@pytest.fixture(scope="module")
+def batch(worlds) -> dict[tuple[str, int], dict]:
+    """Every run of the batch, two at a time in worker processes (each an in-process runtime)."""
+    jobs = [(scheme, seed) for scheme in ("sdmpc", "idmpc") for seed in SEEDS]
+    with ProcessPoolExecutor(max_workers=WORKERS, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {job: pool.submit(run_world, str(worlds[SEEDS.index(job[1])]), job[0]) for job in jobs}
+        return {job: f.result() for job, f in futures.items()}
+
+
 @pytest.mark.parametrize("scheme, seed", list(_cases()))
-def test_every_generated_world_is_crossed_without_collision_and_every_goal_reached(worlds, scheme, seed):
+def test_every_generated_world_is_crossed_without_collision_and_every_goal_reached(
+    worlds, batch, scheme, seed
+):
     path = worlds[SEEDS.index(seed)]
     sc = load_scenario(str(path))
-    sc = dataclasses.replace(sc, fleet=sc.fleet.with_scheme(scheme, 2 if scheme == "idmpc" else None))
-    result = run(sc, settle_s=2.0)
-    s = summarize(result)
+    s = batch[scheme, seed]
     # independent of the simulator's collision events and of the evidence's clearance (both
     # sim.world): every robot's rim against every true obstacle at every sampling instant,
     # signed (< 0: overlapping by the depth), with the planner's convex geometry
-    pos = result.positions.reshape(-1, 2)
+    pos = s["positions"].reshape(-1, 2)
     r = 0.5 * sc.fleet.robot.diameter_m
     gap = min(signed_gap_m(pos, o.polygon_m) for o in sc.world.obstacles) - r
-    print(f"{scheme} {path.stem} ({', '.join(sc.description.split(': ')[-1:])}): {s['outcome']}, "
+    print(f"{scheme} {path.stem} ({sc.description.split(': ')[-1]}): {s['outcome']} in {s['steps']} steps, "
           f"smallest robot-obstacle clearance {gap:.4f} m")
     assert abs(s["clearance_m"]["robot_obstacle"]["min_m"] - gap) < 1e-6
     assert s["outcome"] == "reached", s["outcome_reason"]

@@ -6,6 +6,7 @@ navigation:
   plate_size_m: [2.0, 1.3]   # the smallest scale must keep this plate supported
   margin_m: 0.1              # beyond the robots' rim: map shortfall (3 cm + noise) and tracking error
   reference_ahead: true      # Reference(k+1) from frame k, computed after command k: no robot waits for it
+  held_s: 1.0                # [s] a smallest formation held at rest this long by the waiting rule: replan
   scaling:
     min_scale: 0.6           # 1.6 x 1.0 m -> 0.96 x 0.6 m: fits a 1.4 m passage with margin
     shrink_below_m: 1.0      # an obstacle within 1 m of any robot's rim starts the shrinking
