@@ -77,7 +77,7 @@ def _box(x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
     return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=float)
 
 
-def generate(seed: int, fleet: FleetConfig, *, length_m: float = 9.0, half_width_m: float = 3.0,
+def generate(seed: int, fleet: FleetConfig, *, length_m: float = 9.0, half_width_m: float = 3.5,
              features: int | None = None, kinds: tuple[str, ...] | None = None,
              max_draws: int = 200) -> World:
     """A fair world for ``fleet`` (which needs a navigation section), deterministic in ``seed``.
@@ -200,7 +200,7 @@ def _draw(rng, seed, fleet, tight, nominal, length, half, n_features, fixed_kind
 
 def write_worlds(seeds: list[int], out: Path, fleet_name: str = "five_maze_lead_in", *,
                  duration_s: float = 90.0, beams: int = 180, length_m: float = 9.0,
-                 half_width_m: float = 3.0, features: int | None = None, cycle: bool = False) -> list[Path]:
+                 half_width_m: float = 3.5, features: int | None = None, cycle: bool = False) -> list[Path]:
     """Write one scenario file per seed into ``out``; return their paths (see :func:`generate`).
 
     ``cycle``: seed s gets the one feature ``FEATURES[s % 5]`` (a batch of consecutive seeds

@@ -35,7 +35,7 @@ from sim.world import Obstacles
 from tests.scenarios.scenario_helpers import run_world
 
 SEEDS = list(range(20))
-BATCH = {"length_m": 6.0, "half_width_m": 3.0, "beams": 180, "duration_s": 90.0, "cycle": True}
+BATCH = {"length_m": 6.0, "half_width_m": 3.0, "beams": 180, "duration_s": 70.0, "cycle": True}
 WORKERS = 2  # the runs are independent: one per core
 FLEET = "four_worlds"
 
