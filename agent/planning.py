@@ -367,8 +367,12 @@ def path_blocked(
     if not moving[0]:
         return False
     depth0 = obs.depth(pts[:1])[0]
-    for (n, c), d0 in zip(obs.hp, depth0, strict=True):
-        if segments_clip_convex(a[:1], b[:1], n, c, eps if d0 <= eps else float(d0) + eps)[2][0]:
+    lo, hi = np.minimum(a[0], b[0]), np.maximum(a[0], b[0])
+    near = np.all(hi > obs.lo + eps, axis=1) & np.all(lo < obs.hi - eps, axis=1)  # bounding boxes
+    for k in np.flatnonzero(near):
+        n, c = obs.hp[k]
+        d0 = float(depth0[k])
+        if segments_clip_convex(a[:1], b[:1], n, c, eps if d0 <= eps else d0 + eps)[2][0]:
             return True
     return False
 

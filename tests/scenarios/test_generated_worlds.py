@@ -20,6 +20,7 @@ the question. One test case per world and scheme reports each world's outcome an
 from __future__ import annotations
 
 import multiprocessing
+import os
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -36,7 +37,7 @@ from tests.scenarios.scenario_helpers import run_world
 
 SEEDS = list(range(20))
 BATCH = {"length_m": 6.0, "half_width_m": 3.0, "beams": 180, "duration_s": 70.0, "cycle": True}
-WORKERS = 2  # the runs are independent: one per core
+WORKERS = max(1, min(4, os.cpu_count() or 1))  # the runs are independent: one per core (2 here)
 FLEET = "four_worlds"
 
 
