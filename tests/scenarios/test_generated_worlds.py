@@ -6,8 +6,9 @@ per robot, the navigator, every message through the wire codec), no plate. Every
 reached without a single collision, and the robots' clearance is measured here, independently
 of the simulator's collision events, from the true positions against the true obstacles.
 
-What makes the batch fit the suite: the fleet ``four_worlds`` (five_maze_lead_in's corner
-robots: the same 1.6 m x 1.0 m formation, one agent fewer), 6 m x 6 m arenas with one feature
+What makes the batch cheaper (it is still over its suite budget, docs/results.md): the fleet
+``four_worlds`` (five_maze_lead_in's corner robots: the same 1.6 m x 1.0 m formation, one agent
+fewer), 6 m x 6 m arenas with one feature
 each (seed s gets ``FEATURES[s % 5]``: four each of block, passage, dead end, U-trap and
 S-bend), runs that end once the formation has settled at its goal, and two runs at a time in
 worker processes (each the whole in-process runtime). The robots are still the dynamic model
