@@ -12,9 +12,8 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing
 import os
-from collections.abc import Hashable, Iterator, Mapping
+from collections.abc import Hashable, Mapping
 from concurrent.futures import Future, ProcessPoolExecutor
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -48,28 +47,48 @@ def run_scenario(name: str, scheme: str, tmp_path: Path, iterations: int | None 
     return summarize(result), result
 
 
-@contextmanager
-def runs_in_parallel(cases: Mapping[Hashable, tuple], tmp_path: Path) -> Iterator[dict[Hashable, Future]]:
-    """Start every case's :func:`run_scenario` at once, on a pool of one process per core.
+class Background:
+    """The directory's long in-process runs, started once the session is collected and run on a
+    pool of spawned, niced (19) worker processes, one per core, while the rest of the suite runs.
 
-    ``cases`` maps a key to ``(name, scheme, iterations, overrides)``; the returned dict maps it
-    to a future of ``(summary, result)``. An in-process run is deterministic and single-threaded,
-    so the pool changes nothing but the wall time: pytest itself uses one core, and these runs
-    are the suite's longest. Processes are spawned (not forked): the pytest process may hold
-    Zenoh's threads from earlier tests.
+    An in-process run is deterministic and single-threaded, so where and when it runs changes
+    nothing but the wall time: most of the suite keeps one core busy and leaves the other idle,
+    and at nice 19 a worker takes what the suite's own processes leave. Processes are spawned
+    (not forked): the pytest process may hold Zenoh's threads. A module hands in its jobs through
+    ``background_jobs(items, tmp)`` (see conftest.py); its tests ask :meth:`result` for theirs
+    and wait for it there.
     """
-    workers = max(1, min(len(cases), os.cpu_count() or 1))
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {}
-        for key, (name, scheme, iterations, overrides) in cases.items():
-            where = tmp_path / "-".join(str(part) for part in (key if isinstance(key, tuple) else (key,)))
-            where.mkdir(parents=True)
-            futures[key] = pool.submit(run_scenario, name, scheme, where, iterations, **overrides)
-        try:
-            yield futures
-        finally:
-            for future in futures.values():
-                future.cancel()
+
+    def __init__(self) -> None:
+        self._pool: ProcessPoolExecutor | None = None
+        self._futures: dict[Hashable, Future] = {}
+
+    def submit(self, jobs: Mapping[Hashable, tuple]) -> None:
+        """Start ``jobs``: key -> (function, args, kwargs), in the order given."""
+        if self._pool is None:
+            spawn = multiprocessing.get_context("spawn")
+            self._pool = ProcessPoolExecutor(os.cpu_count() or 1, mp_context=spawn, initializer=os.nice,
+                                             initargs=(19,))
+        for key, (fn, args, kwargs) in jobs.items():
+            self._futures[key] = self._pool.submit(fn, *args, **kwargs)
+
+    def result(self, key: Hashable, job: tuple | None = None):
+        """The result of job ``key``; ``job`` is run here and now when it was never started (a
+        module imported outside this directory's conftest)."""
+        if key not in self._futures:
+            if job is None:
+                raise KeyError(f"no background job {key!r}")
+            fn, args, kwargs = job
+            return fn(*args, **kwargs)
+        return self._futures[key].result()
+
+    def shutdown(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+
+BACKGROUND = Background()
 
 
 def com_m(result: RunResult) -> np.ndarray:

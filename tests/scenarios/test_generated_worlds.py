@@ -6,23 +6,21 @@ per robot, the navigator, every message through the wire codec), no plate. Every
 reached without a single collision, and the robots' clearance is measured here, independently
 of the simulator's collision events, from the true positions against the true obstacles.
 
-What makes the batch cheaper (it is still over its suite budget, docs/results.md): the fleet
-``four_worlds`` (five_maze_lead_in's corner robots: the same 1.6 m x 1.0 m formation, one agent
-fewer), 6 m x 6 m arenas with one feature
-each (seed s gets ``FEATURES[s % 5]``: four each of block, passage, dead end, U-trap and
-S-bend), runs that end once the formation has settled at its goal, and two runs at a time in
-worker processes (each the whole in-process runtime). The robots are still the dynamic model
-under the MPC and the scanner has its 180 beams: at 90, sparse returns from a wall seen at a
-grazing angle fell below the mapping's cluster size, the wall stayed partly unmapped, and the
-path led a robot into it (docs/results.md). No plate: only the bodies against the obstacles are
-the question. One test case per world and scheme reports each world's outcome and clearance.
+What makes the batch cheaper: the fleet ``four_worlds`` (five_maze_lead_in's corner robots: the
+same 1.6 m x 1.0 m formation, one agent fewer), 6 m x 6 m arenas with one feature each (seed s
+gets ``FEATURES[s % 5]``: four each of block, passage, dead end, U-trap and S-bend), runs that
+end once the formation has settled at its goal, and the runs started in the background once the
+session is collected (conftest.py: niced worker processes, one per core, each the whole
+in-process runtime), so they use the core the rest of the suite leaves idle. The robots are
+still the dynamic model under the MPC and the scanner has its 180 beams: at 90, sparse returns
+from a wall seen at a grazing angle fell below the mapping's cluster size, the wall stayed partly
+unmapped, and the path led a robot into it (docs/results.md). No plate: only the bodies against
+the obstacles are the question. One test case per world and scheme reports each world's outcome
+and clearance.
 """
 
 from __future__ import annotations
 
-import multiprocessing
-import os
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -34,11 +32,10 @@ from contract.config.scenario import load_scenario
 from contract.geometry import depth_in_convex, distance_to_convex
 from palanquin.worlds import FEATURES, generate, write_worlds
 from sim.world import Obstacles
-from tests.scenarios.scenario_helpers import run_world
+from tests.scenarios.scenario_helpers import BACKGROUND, run_world
 
 SEEDS = list(range(20))
 BATCH = {"length_m": 6.0, "half_width_m": 3.0, "beams": 180, "duration_s": 70.0, "cycle": True}
-WORKERS = max(1, min(4, os.cpu_count() or 1))  # the runs are independent: one per core (2 here)
 FLEET = "four_worlds"
 
 
@@ -103,22 +100,22 @@ def _cases():
             yield pytest.param(scheme, seed, marks=marks, id=f"{scheme}-world_{seed}")
 
 
-@pytest.fixture(scope="module")
-def batch(worlds) -> dict[tuple[str, int], dict]:
-    """Every run of the batch, two at a time in worker processes (each an in-process runtime)."""
-    jobs = [(scheme, seed) for scheme in ("sdmpc", "idmpc") for seed in SEEDS]
-    with ProcessPoolExecutor(max_workers=WORKERS, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {job: pool.submit(run_world, str(worlds[SEEDS.index(job[1])]), job[0]) for job in jobs}
-        return {job: f.result() for job, f in futures.items()}
+def background_jobs(items, tmp: Path) -> dict:
+    """("world", scheme, seed) -> the run of each selected batch case, started in the background by
+    conftest.py on worlds written here (the same seeded files as the ``worlds`` fixture's)."""
+    cases = [i.callspec.params for i in items if hasattr(i, "callspec") and "seed" in i.callspec.params]
+    if not cases:
+        return {}
+    paths = write_worlds(SEEDS, tmp, FLEET, **BATCH)
+    return {("world", c["scheme"], c["seed"]): (run_world, (str(paths[SEEDS.index(c["seed"])]), c["scheme"]),
+                                                {}) for c in cases}
 
 
 @pytest.mark.parametrize("scheme, seed", list(_cases()))
-def test_every_generated_world_is_crossed_without_collision_and_every_goal_reached(
-    worlds, batch, scheme, seed
-):
+def test_every_generated_world_is_crossed_without_collision_and_every_goal_reached(worlds, scheme, seed):
     path = worlds[SEEDS.index(seed)]
     sc = load_scenario(str(path))
-    s = batch[scheme, seed]
+    s = BACKGROUND.result(("world", scheme, seed), (run_world, (str(path), scheme), {}))
     # independent of the simulator's collision events and of the evidence's clearance (both
     # sim.world): every robot's rim against every true obstacle at every sampling instant,
     # signed (< 0: overlapping by the depth), with the planner's convex geometry

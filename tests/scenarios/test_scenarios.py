@@ -6,11 +6,13 @@ the plate runs use a 0.01 s physics step (it divides the 0.02 s velocity loop) a
 shorter duration; the full built-in scenarios run with ``palanquin run`` (docs/results.md).
 The assertions are measured from the simulator's ground truth (positions, plate, contacts).
 
-The runs are the suite's longest; the module starts every selected one at once on a pool of
-one process per core (``runs``) and each test waits for its own.
+The runs are among the suite's longest: conftest.py starts every selected one in the background
+once the session is collected (``background_jobs``), and each test waits for its own.
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,12 +21,13 @@ from agent.formation import footprint_m
 from agent.planning import plan
 from contract.geometry import points_in_polygon
 from tests.scenarios.scenario_helpers import (
+    BACKGROUND,
     com_m,
     entries,
     in_box,
     measured_scale,
     nominal_shape_error_m,
-    runs_in_parallel,
+    run_scenario,
 )
 
 COARSE = {"physics": {"dt_s": 0.01}}
@@ -32,20 +35,27 @@ COARSE = {"physics": {"dt_s": 0.01}}
 OVERRIDES = {"plate_transport": COARSE, "narrow_passage": COARSE, "maze": {}, "hardware_experiment": {}}
 
 
-@pytest.fixture(scope="module")
-def runs(request, tmp_path_factory):
-    """(scenario, scheme) -> future of (summary, result), for the tests selected in this module,
-    longest first (the duration times IDMPC's iterations) so the pool finishes soonest."""
-    cases = {}
-    for item in request.session.items:
-        if item.module is request.module and hasattr(item, "callspec"):
-            p = item.callspec.params
-            name = item.function.scenario
-            cases[(name, p["scheme"])] = (name, p["scheme"], p["iterations"],
-                                          {"duration_s": p["duration_s"], **OVERRIDES[name]})
-    order = sorted(cases, key=lambda k: -cases[k][3]["duration_s"] * (cases[k][2] or 1))
-    with runs_in_parallel({k: cases[k] for k in order}, tmp_path_factory.mktemp("scenarios")) as futures:
-        yield futures
+def _job(name: str, scheme: str, iterations: int | None, duration_s: float, tmp: Path) -> tuple:
+    where = tmp / f"{name}-{scheme}"
+    where.mkdir(parents=True, exist_ok=True)
+    return run_scenario, (name, scheme, where, iterations), {"duration_s": duration_s, **OVERRIDES[name]}
+
+
+def background_jobs(items, tmp: Path) -> dict:
+    """(scenario, scheme) -> the run of each selected test, longest first (the duration times
+    IDMPC's iterations), started in the background by conftest.py."""
+    jobs = {}
+    for item in items:
+        p = item.callspec.params
+        jobs[(item.function.scenario, p["scheme"])] = (item.function.scenario, p["scheme"], p["iterations"],
+                                                       p["duration_s"])
+    order = sorted(jobs, key=lambda k: -jobs[k][3] * (jobs[k][2] or 1))
+    return {k: _job(*jobs[k], tmp) for k in order}
+
+
+def result_of(name: str, scheme: str, iterations: int | None, duration_s: float, tmp_path: Path):
+    """(summary, result) of the scenario's run: the background's, or run here when none was started."""
+    return BACKGROUND.result((name, scheme), _job(name, scheme, iterations, duration_s, tmp_path))
 
 
 def scenario(name: str):
@@ -60,9 +70,9 @@ def scenario(name: str):
 @pytest.mark.parametrize("scheme, iterations, duration_s", [("sdmpc", None, 105.0), ("idmpc", 2, 115.0)])
 @scenario("plate_transport")
 def test_plate_transport_delivers_the_plate_through_the_upper_passage_without_slip_or_collision(
-    runs, scheme, iterations, duration_s
+    tmp_path, scheme, iterations, duration_s
 ):
-    summary, result = runs[("plate_transport", scheme)].result()
+    summary, result = result_of("plate_transport", scheme, iterations, duration_s, tmp_path)
     plate = summary["plate"]
     assert plate["delivered"] and not plate["dropped"]
     assert plate["goal_error_m"] < 0.05
@@ -80,9 +90,9 @@ def test_plate_transport_delivers_the_plate_through_the_upper_passage_without_sl
 @pytest.mark.parametrize("scheme, iterations, duration_s", [("sdmpc", None, 62.0), ("idmpc", 2, 75.0)])
 @scenario("narrow_passage")
 def test_narrow_passage_is_passed_shrunken_and_the_goal_reached_at_full_size(
-    runs, scheme, iterations, duration_s
+    tmp_path, scheme, iterations, duration_s
 ):
-    summary, result = runs[("narrow_passage", scheme)].result()
+    summary, result = result_of("narrow_passage", scheme, iterations, duration_s, tmp_path)
     assert summary["collisions"]["total"] == 0
     assert summary["plate"]["delivered"] and not summary["plate"]["dropped"]
     assert summary["min_formation_scale"] < 1.0 and result.scales[-1] == 1.0
@@ -101,9 +111,9 @@ def test_narrow_passage_is_passed_shrunken_and_the_goal_reached_at_full_size(
 @pytest.mark.parametrize("scheme, iterations, duration_s", [("sdmpc", None, 140.0), ("idmpc", 2, 210.0)])
 @scenario("maze")
 def test_maze_enters_each_dead_end_at_most_once_and_reaches_the_goal(
-    runs, scheme, iterations, duration_s
+    tmp_path, scheme, iterations, duration_s
 ):
-    summary, result = runs[("maze", scheme)].result()
+    summary, result = result_of("maze", scheme, iterations, duration_s, tmp_path)
     assert summary["collisions"]["total"] == 0
     com = com_m(result)
     assert np.linalg.norm(com[-1] - [14.0, 0.0]) < 0.05
@@ -139,9 +149,9 @@ def test_maze_enters_each_dead_end_at_most_once_and_reaches_the_goal(
 @pytest.mark.parametrize("scheme, iterations, duration_s", [("idmpc", 1, 115.0), ("sdmpc", None, 85.0)])
 @scenario("hardware_experiment")
 def test_hardware_experiment_takes_up_the_formation_shrinks_in_the_passage_and_arrives_full_size(
-    runs, scheme, iterations, duration_s
+    tmp_path, scheme, iterations, duration_s
 ):
-    summary, result = runs[("hardware_experiment", scheme)].result()
+    summary, result = result_of("hardware_experiment", scheme, iterations, duration_s, tmp_path)
     assert summary["collisions"]["total"] == 0
     assert summary["replans"] == 0 and not result.maps  # the path is given a priori: no mapping
     com, shape, size = com_m(result), nominal_shape_error_m(result), measured_scale(result)
