@@ -47,13 +47,24 @@ def run_scenario(name: str, scheme: str, tmp_path: Path, iterations: int | None 
     return summarize(result), result
 
 
+def lowest_priority() -> None:
+    """Make this process run only on a core nothing else wants: SCHED_IDLE (Linux), else nice 19."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError):
+        os.nice(19)
+
+
 class Background:
     """The directory's long in-process runs, started once the session is collected and run on a
-    pool of spawned, niced (19) worker processes, one per core, while the rest of the suite runs.
+    pool of spawned worker processes, one per core, while the rest of the suite runs.
 
     An in-process run is deterministic and single-threaded, so where and when it runs changes
-    nothing but the wall time: most of the suite keeps one core busy and leaves the other idle,
-    and at nice 19 a worker takes what the suite's own processes leave. Processes are spawned
+    nothing but the wall time: most of the suite keeps one core busy and leaves the other idle.
+    The workers run under SCHED_IDLE (:func:`lowest_priority`): they get a core only when no
+    process of the suite wants it, and a waking test process preempts them at once, so the
+    real-time tests keep their latencies (nice 19 alone did not: a relay's 20 ms round trip
+    came out 1.9 ms long). Processes are spawned
     (not forked): the pytest process may hold Zenoh's threads. A module hands in its jobs through
     ``background_jobs(items, tmp)`` (see conftest.py); its tests ask :meth:`result` for theirs
     and wait for it there.
@@ -67,8 +78,8 @@ class Background:
         """Start ``jobs``: key -> (function, args, kwargs), in the order given."""
         if self._pool is None:
             spawn = multiprocessing.get_context("spawn")
-            self._pool = ProcessPoolExecutor(os.cpu_count() or 1, mp_context=spawn, initializer=os.nice,
-                                             initargs=(19,))
+            self._pool = ProcessPoolExecutor(os.cpu_count() or 1, mp_context=spawn,
+                                             initializer=lowest_priority)
         for key, (fn, args, kwargs) in jobs.items():
             self._futures[key] = self._pool.submit(fn, *args, **kwargs)
 

@@ -10,7 +10,7 @@ What makes the batch cheaper: the fleet ``four_worlds`` (five_maze_lead_in's cor
 same 1.6 m x 1.0 m formation, one agent fewer), 6 m x 6 m arenas with one feature each (seed s
 gets ``FEATURES[s % 5]``: four each of block, passage, dead end, U-trap and S-bend), runs that
 end once the formation has settled at its goal, and the runs started in the background once the
-session is collected (conftest.py: niced worker processes, one per core, each the whole
+session is collected (conftest.py: worker processes under SCHED_IDLE, one per core, each the whole
 in-process runtime), so they use the core the rest of the suite leaves idle. The robots are
 still the dynamic model under the MPC and the scanner has its 180 beams: at 90, sparse returns
 from a wall seen at a grazing angle fell below the mapping's cluster size, the wall stayed partly
