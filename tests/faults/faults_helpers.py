@@ -263,3 +263,16 @@ def write_zenoh_peer_file(path: Path, connect: list[str]) -> Path:
     }
     path.write_text(json.dumps(conf, indent=2))
     return path
+
+
+def write_rows(rows: list[dict], tmp_path: Path) -> None:
+    """The matrix rows into ``tmp_path/fault_matrix.json``, and merged into the file named by
+    ``PALANQUIN_FAULT_MATRIX`` when set (the other tests' rows stay; docs/results.md's table)."""
+    (tmp_path / "fault_matrix.json").write_text(json.dumps(rows, indent=2))
+    dump = os.environ.get("PALANQUIN_FAULT_MATRIX")
+    if dump:
+        path = Path(dump)
+        old = json.loads(path.read_text()) if path.is_file() else []
+        ours = {(r["scheme"], r["fault"]) for r in rows}
+        path.write_text(json.dumps([r for r in old if (r["scheme"], r["fault"]) not in ours] + rows, indent=2)
+                        + "\n")

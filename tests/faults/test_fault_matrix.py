@@ -49,6 +49,7 @@ from faults_helpers import (
     phase_gaps,
     port_open,
     read_trace,
+    write_rows,
 )
 
 from contract import keys
@@ -363,13 +364,6 @@ ROBOT_CONTACT_GAP = ("robot-robot contact in the fault matrix: the controllers h
 @pytest.mark.parametrize("scheme", ["sdmpc", "idmpc"])
 def test_fault_matrix_over_real_processes(children: Children, tmp_path: Path, scheme: str) -> None:
     rows, summary = _run_script(children, tmp_path, scheme)
-    dump = os.environ.get("PALANQUIN_FAULT_MATRIX")
-    (tmp_path / "fault_matrix.json").write_text(json.dumps(rows, indent=2))
-    if dump:
-        path = Path(dump)
-        old = json.loads(path.read_text()) if path.is_file() else []
-        ours = {(r["scheme"], r["fault"]) for r in rows}  # the other tests' rows stay
-        path.write_text(json.dumps([r for r in old if (r["scheme"], r["fault"]) not in ours] + rows, indent=2)
-                        + "\n")
+    write_rows(rows, tmp_path)
     if summary["collisions"]["robot_robot"]:
         pytest.xfail(f"{ROBOT_CONTACT_GAP}: {summary['collision_events']}")

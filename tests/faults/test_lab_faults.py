@@ -37,7 +37,16 @@ import time
 from pathlib import Path
 
 import numpy as np
-from faults_helpers import Children, Listener, free_port, gaps_m, phase_gaps, port_open, read_trace
+from faults_helpers import (
+    Children,
+    Listener,
+    free_port,
+    gaps_m,
+    phase_gaps,
+    port_open,
+    read_trace,
+    write_rows,
+)
 
 from contract.config.scenario import load_scenario
 from palanquin.swarm import driver_zenoh_config
@@ -194,14 +203,7 @@ def test_a_killed_driver_and_a_stalled_localizer_hold_the_formation_which_then_r
         row["goal_reached"] = err[k_end] < 0.05
         row["scheme"] = "idmpc"
         row["camera"] = camera
-    (tmp_path / "fault_matrix.json").write_text(json.dumps(rows, indent=2))
-    dump = os.environ.get("PALANQUIN_FAULT_MATRIX")
-    if dump:
-        path = Path(dump)
-        old = json.loads(path.read_text()) if path.is_file() else []
-        ours = {(r["scheme"], r["fault"]) for r in rows}  # the other tests' rows stay
-        path.write_text(json.dumps([r for r in old if (r["scheme"], r["fault"]) not in ours] + rows, indent=2)
-                        + "\n")
+    write_rows(rows, tmp_path)
     assert summary["complete"] is True
     assert summary["collisions"]["robot_robot"] == 0, summary["collision_events"]
     assert max(np.abs(v).max() for v in vel.values()) <= fleet.robot.v_max_m_s * 1.02
