@@ -253,7 +253,8 @@ def test_killing_and_restarting_the_robot_api_is_survived(rig_factory):
                                              lambda s: status.append(json.loads(s.payload.to_bytes())))
     rig.emu.stop()
     wait_for(lambda: status and status[-1]["reachable"] is False, what="'unreachable' in the telemetry")
-    assert rig.service.counters.posts_failed >= 1
+    # the status can say so from a failed sensor poll before the next POST has failed
+    wait_for(lambda: rig.service.counters.posts_failed >= 1, what="a failed POST counted")
     rig.emu.start()
     t_back = time.monotonic()
     wait_for(lambda: moving(rig, t_back, math.hypot(0.1, 0.1)), what="driving again after the restart")

@@ -14,6 +14,8 @@ _TMP: list[Path] = []
 
 
 def pytest_collection_finish(session) -> None:
+    if session.config.option.collectonly:
+        return
     modules: dict[object, list] = {}
     for item in session.items:
         module = getattr(item, "module", None)

@@ -94,7 +94,13 @@ class Background:
         return self._futures[key].result()
 
     def shutdown(self) -> None:
+        """End the pool at once: a run nobody waited for (a deselected or failed module, -x) is
+        not finished first."""
         if self._pool is not None:
+            for future in self._futures.values():
+                future.cancel()
+            for process in list(getattr(self._pool, "_processes", {}).values()):  # no public way in 3.11
+                process.terminate()
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
 
