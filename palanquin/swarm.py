@@ -716,8 +716,11 @@ def _run(
     # 1. The sim, on a free port; retried when the port was taken in the meantime.
     sim, endpoint = _start_sim(sup, plan, palanquin, listen, start_timeout_s, stop)
     record["sim_endpoint"] = endpoint
-    # 2. Our own session: telemetry, and the sim's token (it is up once we see it).
-    with ZenohBus.open(fleet.network, Decoder.for_fleet(fleet), listen=["tcp/127.0.0.1:0"],
+    # 2. Our own session: telemetry, and the sim's token (it is up once we see it). Peer agents
+    #    connect to it as well as to the sim, so their first telemetry cannot go out before the
+    #    link to us is up (found by gossip alone, step 0's could be lost on a loaded host).
+    observer = f"tcp/127.0.0.1:{free_port()}"
+    with ZenohBus.open(fleet.network, Decoder.for_fleet(fleet), listen=[observer],
                        connect=[endpoint]) as bus:
         tele_sub = bus.subscribe(keys.telemetry(fleet.name, "*"), depth=1 << 16)
         seen = {"frames": 0, "frames_incomplete": 0, "robot_frames_missing": 0}
@@ -778,7 +781,8 @@ def _run(
             # interface), so that the other peers can mesh with them after gossip.
             # Behind relays the agents are clients of the sim (a router): every message between
             # two agents then crosses both their relays, as it would cross a real network.
-            link = ["--mode", "client"] if connect_via is not None else ["--listen", AGENT_LISTEN]
+            link = (["--mode", "client"] if connect_via is not None
+                    else ["--listen", AGENT_LISTEN, "--connect", observer])
             argv = [*palanquin, "agent", "--scenario", plan.scenario, *plan.common_args, "--robot", rid,
                     "--connect", target, *link, *plan.agent_args]
             agents.append(sup.start(f"agent-{rid}", argv))

@@ -116,6 +116,7 @@ class Listener:
         self.telemetry: list[list[tuple[float, Telemetry]]] = [[] for _ in range(fleet.n)]
         self.commands: list[list[tuple[float, Command]]] = [[] for _ in range(fleet.n)]
         self.frames: list[tuple[float, int]] = []  # (arrival, k) of every pose frame
+        self.stamp_origin_s: float | None = None  # a frame's capture time - k T_s: the sim's wall clock at k = 0
         self.frame_speeds: list[float] = []  # the fastest robot of each of those frames [m/s]
         self.frame_com: np.ndarray | None = None  # the robots' centroid in the newest full frame [m]
 
@@ -132,6 +133,8 @@ class Listener:
         for r in self.pose_sub.take():
             if isinstance(r.msg, PoseFrame):
                 self.frames.append((now, r.msg.k))
+                if self.stamp_origin_s is None and r.msg.k < 10**6:
+                    self.stamp_origin_s = r.msg.capture_time_s - r.msg.k * self.fleet.controller.ts_s
                 self.frame_speeds.append(float(np.linalg.norm(r.msg.velocities, axis=1).max()))
                 if r.msg.seen.all() and r.msg.k < 10**6:  # not our own far-future frame
                     self.frame_com = r.msg.positions.mean(axis=0)
@@ -143,9 +146,17 @@ class Listener:
         """The newest step k any robot has reported (the current pose source's count)."""
         return max(m.k for m in (self.last(i) for i in range(self.n)) if m is not None)
 
-    def frame_k_at(self, t_s: float) -> int:
+    def newest_frame_k(self, t_s: float) -> int:
         """The step k of the newest pose frame that had arrived by ``t_s``."""
         return max(k for t, k in self.frames if t <= t_s)
+
+    def sim_k_at(self, t_s: float) -> int:
+        """The simulator's step at ``t_s`` (``time.monotonic``), from the frames' stamps (the
+        simulator's wall clock at k = 0 plus k T_s), not from the newest frame that had arrived by
+        then: on a loaded host the camera -> localizer pipeline runs seconds behind."""
+        assert self.stamp_origin_s is not None, "no pose frame has come yet"
+        wall_s = t_s + (time.time() - time.monotonic())
+        return int((wall_s - self.stamp_origin_s) // self.fleet.controller.ts_s)
 
     def com_error_m(self, goal_m: np.ndarray) -> float:
         """||centroid of the newest full frame - goal|| [m] (inf before one has come)."""

@@ -110,8 +110,8 @@ def test_a_killed_driver_and_a_stalled_localizer_hold_the_formation_which_then_r
 
         # 1. Driver r2 killed, then restarted.
         victim = fleet.index("r2")
-        t = time.monotonic()
-        k_kill = listener.frame_k_at(t)
+        t = t_kill = time.monotonic()
+        k_kill = listener.sim_k_at(t)
         drivers["r2"].kill_group(signal.SIGKILL)
         wait_for(lambda: listener.stopped_since(t, range(n)) is not None, 10,
                  "every agent holds its robot after r2's driver is killed", poll=listener.pump)
@@ -123,12 +123,13 @@ def test_a_killed_driver_and_a_stalled_localizer_hold_the_formation_which_then_r
         driver("r2", "driver-r2-restarted")
         t_run = listener.await_running(t, 30, "everyone runs again after r2's driver is restarted")
         rows.append({"fault": "driver r2 killed (SIGKILL) and restarted", "k_from": k_kill,
+                     "camera_lag_s": round((k_kill - listener.newest_frame_k(t_kill)) * TS, 2),
                      "agents_held_s": round(t_held, 2), "resumed_s": round(t_run - t, 2)})
         listener.run_for(1.5)
 
         # 2. The localizer stalled for 5 s.
         t = time.monotonic()
-        k_stall = listener.frame_k_at(t)
+        k_stall = listener.sim_k_at(t)
         os.killpg(localize.proc.pid, signal.SIGSTOP)
         listener.run_for(STALL_S)
         os.killpg(localize.proc.pid, signal.SIGCONT)
