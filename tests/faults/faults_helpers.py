@@ -116,7 +116,7 @@ class Listener:
         self.telemetry: list[list[tuple[float, Telemetry]]] = [[] for _ in range(fleet.n)]
         self.commands: list[list[tuple[float, Command]]] = [[] for _ in range(fleet.n)]
         self.frames: list[tuple[float, int]] = []  # (arrival, k) of every pose frame
-        self.stamp_origin_s: float | None = None  # a frame's capture time - k T_s: the sim's wall clock at k = 0
+        self.stamp_origin_s: float | None = None  # capture time - k T_s: the sim's wall clock at k = 0
         self.frame_speeds: list[float] = []  # the fastest robot of each of those frames [m/s]
         self.frame_com: np.ndarray | None = None  # the robots' centroid in the newest full frame [m]
 
