@@ -82,10 +82,15 @@ class Navigator:
         else:
             self._announce = None  # the replanner's first plan is announced like every other
             self.timer = TrajectoryTimer(start, ts, h, cfg.timing, formation_radius_m=rho)
+            # the reference may round a corner by corner_reserve_m: a path is checked for being
+            # blocked with what is left of the margin
+            cut = cfg.margin_m - cfg.timing.corner_reserve_m
             self.replanner = Replanner(
                 mission[-1],
                 footprint_m(self.offsets_m, cfg.scaling.min_scale, self.radius_m, cfg.margin_m),
                 nominal_clearance_m=footprint_m(self.offsets_m, 1.0, self.radius_m, cfg.margin_m),
+                check_clearances_m=(footprint_m(self.offsets_m, cfg.scaling.min_scale, self.radius_m, cut),
+                                    footprint_m(self.offsets_m, 1.0, self.radius_m, cut)),
             )
         self.goal_m = mission[-1]
         self.no_path = False  # the last plan found no path to the goal (unreachable as mapped)
@@ -112,8 +117,8 @@ class Navigator:
     def _replan(self, com_m: np.ndarray, polygons: list) -> bool:
         """Plan the first path, or replace a blocked one (True: the timer follows a new path).
 
-        Off (``timing.replan_lead_in``, the default) a blocked path is replaced by one planned
-        from the reference's position. On, without a jump in the reference: a new path starts
+        With ``timing.replan_lead_in`` off, a blocked path is replaced by one planned from the
+        reference's position. On (the built-in fleets), without a jump in the reference: a new path starts
         where the reference can turn onto it: the reference goes on along the old path (the
         lead-in, free at the old clearance) until it has slowed to the junction speed v_j(theta)
         of the new path's turn (:meth:`TrajectoryTimer.lead_in_for`); a few rounds of planning
@@ -121,7 +126,7 @@ class Navigator:
         than the braking distance), the longest free lead-in is taken and the miss counted."""
         rp, timer = self.replanner, self.timer
         if not timer.config.replan_lead_in:
-            # Off (the default): a new path starts where the reference is (not at the measured
+            # Off: a new path starts where the reference is (not at the measured
             # COM), and the reference continues from its own position at its speed, without a step.
             if rp.path is not None and not self._held() and not rp.blocked(timer.remaining_path(), polygons):
                 return False
@@ -130,7 +135,7 @@ class Navigator:
             return self._follow_new_path(com_m, polygons)
         if not self._held() and not rp.blocked(timer.remaining_path(after_junction=True), polygons):
             return False
-        free = free_arc_length(timer.path, timer.sigma_m, polygons, rp.path_clearance_m,
+        free = free_arc_length(timer.path, timer.sigma_m, polygons, rp.check_clearance_m,
                                sides=rp.sides) - timer.sigma_m
         free = max(free - 1e-3, 0.0)
         # a lead-in still ahead is kept up to its junction: the braking towards it has begun
@@ -224,7 +229,10 @@ class Navigator:
             # (the scale rounded up to a hundredth: at most 5 mm larger, and the expanded map is
             # computed once per hundredth instead of every step)
             scale = np.ceil(max(state.scale, self.measured_scale(positions_m)) * 100.0 - 1e-9) / 100.0
-            here = footprint_m(self.offsets_m, scale, self.radius_m, 0.5 * self.cfg.margin_m)
+            # the margin left is half of margin_m less what the rounded corners may cut from it, as
+            # much as a sharp path at its full margin leaves
+            here = footprint_m(self.offsets_m, scale, self.radius_m,
+                               0.5 * self.cfg.margin_m - self.cfg.timing.corner_reserve_m)
             stop = free_arc_length(self.timer.path, self.timer.sigma_m, polygons, here)
             smallest = scale <= self.cfg.scaling.min_scale + 0.01 + 1e-9
             at_rest = self.timer.speed_m_s == 0.0 and stop <= self.timer.sigma_m + 1e-6

@@ -446,6 +446,11 @@ class Replanner:
         Accept the nominal-clearance path if length <= detour_factor * shrunken path length.
     sides : int
         Sides of the expansion polygon.
+    check_clearances_m : (tight, nominal), optional
+        The clearances :meth:`blocked` checks a path planned with ``clearance_m`` (resp.
+        ``nominal_clearance_m``) against: smaller by what the follower may cut from it (the
+        reference's rounded corners, ``timing.corner_reserve_m``), so a path is not reported
+        blocked by the map it was planned on. None: the planning clearances.
     """
 
     def __init__(
@@ -456,6 +461,7 @@ class Replanner:
         nominal_clearance_m: float | np.ndarray | None = None,
         detour_factor: float = 1.2,
         sides: int = 8,
+        check_clearances_m: tuple[float | np.ndarray, float | np.ndarray | None] | None = None,
     ) -> None:
         goal = np.asarray(goal_m, dtype=float)
         if goal.shape != (2,) or not np.all(np.isfinite(goal)):
@@ -471,6 +477,8 @@ class Replanner:
         self.sides = sides
         self.path: Path | None = None
         self.path_clearance_m = clearance_m  # the clearance the current path was planned with
+        self._checks = check_clearances_m
+        self.check_clearance_m = self._check_for(clearance_m)  # ... and the one it is checked with
         self.replans = 0  # plans after the first
         self.failures = 0  # plans that found no path (the old path, if any, is kept)
 
@@ -502,7 +510,12 @@ class Replanner:
     def blocked(self, remaining: Path | np.ndarray | None, polygons_m: list) -> bool:
         """Whether the remaining path (None: the whole current path) enters the expanded map."""
         rest = self.path if remaining is None else remaining
-        return rest is None or path_blocked(rest, polygons_m, self.path_clearance_m, sides=self.sides)
+        return rest is None or path_blocked(rest, polygons_m, self.check_clearance_m, sides=self.sides)
+
+    def _check_for(self, clearance_m: float | np.ndarray) -> float | np.ndarray:
+        if self._checks is None:
+            return clearance_m
+        return self._checks[1] if clearance_m is self.nominal_clearance_m else self._checks[0]
 
     def candidate(self, start_m: np.ndarray, polygons_m: list) -> tuple[Path | None, float | np.ndarray]:
         """A new path from ``start_m`` and the clearance it was planned with, without adopting
@@ -517,6 +530,7 @@ class Replanner:
         if self.path is not None:
             self.replans += 1
         self.path, self.path_clearance_m = path, clearance_m
+        self.check_clearance_m = self._check_for(clearance_m)
 
     def _plan(self, start: np.ndarray, polygons_m: list) -> tuple[Path | None, float]:
         tight = plan(start, self.goal_m, polygons_m, self.clearance_m, sides=self.sides)

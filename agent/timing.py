@@ -18,22 +18,31 @@ speed allowed at a corner turning by theta: v_corner + (v_max - v_corner) max(co
 Corner and end limits take priority over the acceleration bound only through the braking
 curves, which are built with the same deceleration a, so they never ask for more.
 
-Corners may be taken per cluster (``corner_cluster_m`` > 0; 0, the default, is per vertex):
-consecutive vertices closer than ``corner_cluster_m`` to each other (the expansion of an obstacle
-by an octagon splits one turn into several vertices) share the speed of their whole turn,
-theta = sum of the cluster's turning angles (capped at pi).
+Corners are taken per cluster (``corner_cluster_m`` > 0; 0: per vertex): consecutive vertices
+closer than ``corner_cluster_m`` to each other (the expansion of an obstacle by an octagon splits
+one turn into several vertices) share the speed of their whole turn, theta = sum of the
+cluster's turning angles (capped at pi).
 
-With ``replan_lead_in`` (opt-in; off, a replanned path is followed from the reference's
-projection onto it at the present speed, as before issue 15) a replan never makes the
-reference jump. The new path is joined to the old one where the
+Corners are rounded (``corner_reserve_m`` > 0, issue 15): each vertex of a path becomes a
+circular arc that stays within the reserve of it (:func:`round_corners`), so the reference turns
+on a curve the formation can follow instead of in one point, and the MPC need not cut the corner
+to follow it. On an arc of radius R the speed is at most sqrt(a R) (centripetal acceleration
+within a) and v_c(theta) of its corner's cluster where the corner was (its middle); the reserve
+is taken from the planning margin, so the navigator checks paths for being blocked with
+``margin_m - corner_reserve_m`` and its waiting rule leaves ``margin_m / 2 - corner_reserve_m``.
+
+With ``replan_lead_in`` (off: a replanned path is followed from the reference's projection onto
+it at the present speed, as before issue 15) a replan never makes the reference jump. The new
+path is joined to the old one where the
 reference can turn onto it (:meth:`TrajectoryTimer.set_path` with ``lead_in_m``: along the old
 path for that arc length, then the new path); at the junction, where the direction turns by
 theta in one period, the speed is at most
 
     v_j(theta) = min(v_c(theta), a T / (2 sin(theta / 2)))            (|Δv| = 2 v sin(theta/2) <= a T)
 
-and over the steps that cross it the discrete acceleration |r(k+1) - 2 r(k) + r(k-1)| / T^2 is
-held at or below a (the step is shortened or lengthened within the speed bounds until it is).
+from one period before it (theta: the turns at it and just behind it), and over the steps that
+cross it the discrete acceleration |r(k+1) - 2 r(k) + r(k-1)| / T^2 is held at or below a (the
+step is shortened or lengthened within the speed bounds until it is); so it is on an arc's chords.
 """
 
 from __future__ import annotations
@@ -42,6 +51,79 @@ import numpy as np
 
 from agent.planning import Path
 from contract.config.navigation import TimingConfig
+
+ARC_STEP_RAD = np.pi / 12  # [rad] a rounded corner's arc is drawn in chords of at most 15 degrees
+
+
+def round_corners(points_m: np.ndarray, reserve_m: float, sharp: np.ndarray | None = None, *,
+                  a_m_s2: float | None = None, ts_s: float | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The polyline with each inner vertex replaced by a circular arc that stays within
+    ``reserve_m`` of it: the reference turns on a curve the formation can follow instead of in
+    one point, and cuts the corner by at most the reserve, never more.
+
+    An arc of radius R tangent to both legs of a turn theta, drawn as n chords of angle
+    delta = theta / n between points on the arc, lies at most R (1 - cos(delta/2) cos(theta/2))
+    from the legs (the chord nearest the corner), so with
+
+        R = reserve / (2 - cos(theta/2) - cos(delta/2)),   tangent length t = R tan(theta/2)
+
+    it stays within the reserve ((1 - a)(1 - b) >= 0); t is capped at half of each adjacent leg
+    (R shrinks with it: the deviation only gets smaller). delta is at most 15 degrees, and with
+    ``a_m_s2`` and ``ts_s`` at most T sqrt(a / R): at the arc's speed sqrt(a R) the reference
+    crosses a chord per period, so the turn at a vertex, 2 v sin(delta/2) <= a T, keeps the
+    discrete acceleration within a.
+
+    Parameters
+    ----------
+    points_m : (K, 2)
+        The polyline (zero-length legs stay sharp).
+    reserve_m : float
+        The largest distance of the rounded polyline from ``points_m`` [m]; 0: unchanged.
+    sharp : (K,) bool, optional
+        Vertices kept as they are (e.g. a replan's junction, whose turn the timer holds).
+    a_m_s2, ts_s : float, optional
+        The reference's acceleration bound [m/s^2] and period [s], for the chords' angle.
+
+    Returns
+    -------
+    points : (M, 2) the rounded polyline (the same first and last point)
+    radius : (M,) each vertex's arc radius [m] (inf: not on an arc)
+    source : (M,) the index of the input vertex each output vertex comes from
+    """
+    p = np.asarray(points_m, dtype=float)
+    k = len(p)
+    keep = np.zeros(k, dtype=bool) if sharp is None else np.asarray(sharp, dtype=bool)
+    if k < 3 or reserve_m <= 0.0:
+        return p.copy(), np.full(k, np.inf), np.arange(k)
+    d = np.diff(p, axis=0)
+    length = np.hypot(*d.T)
+    out, radius, source = [p[:1]], [[np.inf]], [[0]]
+    for j in range(1, k - 1):
+        l0, l1 = length[j - 1], length[j]
+        theta = 0.0
+        if not keep[j] and l0 > 1e-9 and l1 > 1e-9:
+            u0, u1 = d[j - 1] / l0, d[j] / l1
+            theta = float(np.arccos(np.clip(u0 @ u1, -1.0, 1.0)))
+        if theta < 1e-6 or theta > np.pi - 1e-3:  # kept, straight on, or a turn back on the spot
+            out.append(p[j:j + 1]), radius.append([np.inf]), source.append([j])
+            continue
+        r, delta = 0.0, ARC_STEP_RAD
+        for _ in range(2):  # the chords' angle depends on R, R (weakly) on it
+            n = int(np.ceil(theta / delta - 1e-9))
+            r = reserve_m / (2.0 - np.cos(0.5 * theta) - np.cos(0.5 * theta / n))
+            t = min(r * np.tan(0.5 * theta), 0.5 * l0, 0.5 * l1)
+            r = t / np.tan(0.5 * theta)
+            if a_m_s2 is not None and ts_s is not None:
+                delta = min(ARC_STEP_RAD, 0.5 * ts_s * np.sqrt(a_m_s2 / r))
+        n = int(np.ceil(theta / delta - 1e-9))
+        left = 1.0 if u0[0] * u1[1] - u0[1] * u1[0] > 0.0 else -1.0
+        centre = p[j] - t * u0 + r * left * np.array([-u0[1], u0[0]])
+        phi = np.arctan2(*(p[j] - t * u0 - centre)[::-1]) + left * (theta / n) * np.arange(n + 1)
+        out.append(centre + r * np.c_[np.cos(phi), np.sin(phi)])
+        radius.append(np.full(n + 1, r)), source.append(np.full(n + 1, j))
+    out.append(p[-1:]), radius.append([np.inf]), source.append([k - 1])
+    return np.concatenate(out), np.concatenate(radius), np.concatenate(source).astype(int)
 
 
 class TrajectoryTimer:
@@ -88,8 +170,12 @@ class TrajectoryTimer:
         self.path: Path = Path(start[None])
         self.sigma_m = 0.0  # arc length of the reference on the path
         self.speed_m_s = 0.0
+        self._radius = np.full(2, np.inf)  # (K,) arc radius at each vertex of the path (inf: none) [m]
+        self._turn = np.zeros(2)  # (K,) the turn of the corner cluster each vertex belongs to [rad]
         self._corner_s = np.zeros(0)
         self._corner_v = np.zeros(0)
+        self._corner_lead = np.zeros(0)
+        self._chord_v = np.full(1, np.inf)  # (K-1,) the speed cap on each chord of an arc [m/s]
         self._junctions: list[float] = []  # arc lengths of replan junctions on the path
         self._prev_m = start.copy()  # r_rc one period ago (the discrete acceleration's third point)
         self.junction_violations = 0  # junction steps whose acceleration bound could not be held
@@ -114,33 +200,131 @@ class TrajectoryTimer:
         new = path if isinstance(path, Path) else Path(np.asarray(path, dtype=float))
         here = self.position_m
         # A junction of an earlier replan that is still ahead becomes an ordinary vertex of the
-        # new lead-in (taken at its cluster's corner speed), unless it is being crossed now (the
-        # reference has braked for it): that one stays held, with the newest.
-        step = (self.speed_m_s + self.config.a_max_m_s2 * self.ts_s) * self.ts_s + 1e-9
-        carried = [j - self.sigma_m for j in self._junctions
-                   if -step <= j - self.sigma_m <= min(step, lead_in_m - 1e-9)]
+        # new lead-in (taken at its cluster's corner speed), unless it is being crossed now
+        # (the reference has braked for it): that one stays held, with the newest.
+        carried = self._carried_m(lead_in_m)
         self._junctions = []
         if lead_in_m > 0.0:
-            lead = self._lead_points(lead_in_m)
-            new = Path(np.vstack([lead, new.points_m[1:]]))
-            self._junctions = [*carried, float(np.hypot(*np.diff(lead, axis=0).T).sum())]
+            new, radius, turn, junction = self._join(new.points_m, lead_in_m)
+            self._junctions = [*carried, junction]
             keep_progress = False
-        elif self.speed_m_s > 0.0 and self.config.replan_lead_in:
-            self._junctions = [0.0 if not keep_progress else new.project(here)]
-        self.path = new
+        else:
+            k = len(new.points_m)
+            new, radius, turn = self._shape(new.points_m, np.full(k, np.inf), np.full(k, np.nan),
+                                            np.zeros(k, dtype=bool))
+            if self.speed_m_s > 0.0 and self.config.replan_lead_in:
+                self._junctions = [0.0 if not keep_progress else new.project(here)]
+        self.path, self._radius, self._turn = new, radius, turn
         self.sigma_m = new.project(here) if keep_progress else 0.0
         self._corner_s = new.cumulative_m[1:-1].copy()
-        # Corner speeds: v_c = v_corner + (v_max - v_corner) max(cos theta, 0) per cluster; with
-        # replan_lead_in off (the default) no junction is held and a corner asks for v_c as it is.
-        self._corner_v = self.corner_speed_m_s(self._cluster_turns_rad(new))
+        # Corner speeds: v_c = v_corner + (v_max - v_corner) max(cos theta, 0) per cluster, and on
+        # a rounded corner's arc at most sqrt(a R); with replan_lead_in off no junction is held and a
+        # corner asks for v_c as it is.
+        self._corner_v = self._corner_speeds(new, radius, turn)
         if self.config.replan_lead_in:
             self._corner_v = np.maximum(self._corner_v, self._reachable_m_s(self._corner_s - self.sigma_m))
-        theta = new.turn_angles_rad()[1:-1]
+        self._corner_lead = np.zeros(len(self._corner_s))  # [m] reach the speed this far before the vertex
         for junction in self._junctions:
-            # The junction: the direction turns in one period, so |Δv| = 2 v sin(theta/2) <= a T.
+            # The junction: the direction turns in one period, so |Δv| = 2 v sin(theta/2) <= a T;
+            # the step that crosses it must already be that slow, so its speed holds from one
+            # period before it.
             near = np.abs(self._corner_s - junction) < 1e-9
             for j in np.flatnonzero(near):
-                self._corner_v[j] = min(self._corner_v[j], self.junction_speed_m_s(float(theta[j])))
+                v_j = self.junction_speed_m_s(self._junction_turn_rad(new, junction))
+                self._corner_v[j] = min(self._corner_v[j], v_j)
+                self._corner_lead[j] = self._corner_v[j] * self.ts_s
+        # On an arc the speed of its vertices holds all along it, not only at them (between two
+        # vertices the braking curves would let it rise and fall again): each chord is capped.
+        r0 = np.where(np.isfinite(radius), radius, -1.0)[:-1]
+        r1 = np.where(np.isfinite(radius), radius, -2.0)[1:]  # a chord: both ends on one arc
+        seg = np.diff(new.cumulative_m)
+        chord = (np.abs(r0 - r1) <= 1e-9 * np.minimum(np.abs(r0), 1.0)) & (
+            seg <= 2.0 * r0 * np.sin(0.5 * ARC_STEP_RAD) + 1e-9)
+        v = np.concatenate([[np.inf], self._corner_v, [np.inf]])
+        self._chord_v = np.where(chord, np.minimum(v[:-1], v[1:]), np.inf)
+
+    def _junction_turn_rad(self, path: Path, junction_m: float) -> float:
+        """The turn at a junction and at every vertex closer behind it than two periods at its
+        junction speed (a short leg after it, or the start of an arc, turns within the same
+        steps), capped at pi [rad]."""
+        theta, cum = path.turn_angles_rad(), path.cumulative_m
+        at = np.abs(cum - junction_m) < 1e-9
+        turn = float(theta[at].sum())
+        window = 2.0 * self.ts_s * self.junction_speed_m_s(min(turn, np.pi))
+        near = (cum > junction_m + 1e-9) & (cum <= junction_m + window)
+        return min(turn + float(theta[near].sum()), np.pi)
+
+    def _shape(self, points_m: np.ndarray, radius_m: np.ndarray, turn_rad: np.ndarray, sharp: np.ndarray
+               ) -> tuple[Path, np.ndarray, np.ndarray]:
+        """The path the reference follows: ``points_m`` (K, 2) with every vertex not ``sharp``
+        rounded within ``corner_reserve_m`` (:func:`round_corners`). Returns it, each vertex's arc
+        radius [m] (a sharp vertex keeps ``radius_m``'s entry) and the turn [rad] of the corner
+        cluster whose speed v_c(theta) holds at it: found on ``points_m`` before rounding (the arcs
+        shorten the legs between corners, which must not join corners that were apart), on an arc
+        at its middle vertex only (0 elsewhere), a sharp vertex keeps ``turn_rad``'s entry unless
+        it is NaN."""
+        before = Path(points_m)
+        turns = np.zeros(len(before.points_m))
+        turns[1:-1] = self._cluster_turns_rad(before)
+        turns = np.where(np.isnan(turn_rad), turns, turn_rad)
+        pts, radius, source = round_corners(points_m, self.config.corner_reserve_m, sharp,
+                                            a_m_s2=self.config.a_max_m_s2, ts_s=self.ts_s)
+        out = turns[source]
+        # an arc takes its corner's speed v_c(theta) where the corner was, at its middle vertex (or
+        # its two middle ones), and is otherwise bounded by its curvature (:meth:`_corner_speeds`)
+        arc = np.isfinite(radius)
+        for j in np.unique(source[arc]):
+            members = np.flatnonzero(arc & (source == j))
+            n = len(members)
+            middle = members[[(n - 1) // 2, n // 2]]
+            out[np.setdiff1d(members, middle)] = 0.0
+        radius = np.where(arc, radius, np.asarray(radius_m, float)[source])
+        return Path(pts), radius, out
+
+    def _join(self, new_m: np.ndarray, lead_m: float) -> tuple[Path, np.ndarray, np.ndarray, float]:
+        """The current path for ``lead_m`` ahead of the reference (as it is: already shaped), then
+        ``new_m`` (K, 2) from its second point, rounded except at the junction; returns the joined
+        path, its vertices' arc radii and cluster turns (:meth:`_shape`) and the junction's arc
+        length [m]."""
+        lead, lead_radius, lead_turn = self._lead_points(lead_m)
+        pts = np.vstack([lead, new_m[1:]])
+        sharp = np.zeros(len(pts), dtype=bool)
+        sharp[:len(lead)] = True  # the lead-in is the current path as it is, up to the junction
+        radius = np.concatenate([lead_radius, np.full(len(new_m) - 1, np.inf)])
+        turn = np.concatenate([lead_turn[:-1], np.full(len(new_m), np.nan)])  # the junction: found anew
+        joined, radius, turn = self._shape(pts, radius, turn, sharp)
+        return joined, radius, turn, float(np.hypot(*np.diff(lead, axis=0).T).sum())
+
+    def _carried_m(self, lead_m: float) -> list[float]:
+        """Arc lengths from the reference of the junctions it is crossing now (within a period
+        either side, and before a lead-in of ``lead_m``): held with a new junction [m]."""
+        step = (self.speed_m_s + self.config.a_max_m_s2 * self.ts_s) * self.ts_s + 1e-9
+        return [j - self.sigma_m for j in self._junctions
+                if -step <= j - self.sigma_m <= min(step, lead_m - 1e-9)]
+
+    def _corner_speeds(self, path: Path, radius_m: np.ndarray, turn_rad: np.ndarray) -> np.ndarray:
+        """(K-2,) the speed allowed at each inner vertex: its cluster's corner speed v_c(theta), and
+        on an arc of radius R at most sqrt(a R) (centripetal acceleration within a) and
+        a T / (2 sin(delta/2)) for its turn delta (the discrete acceleration within a) [m/s]."""
+        v = self.corner_speed_m_s(np.asarray(turn_rad, float)[1:-1])
+        r = np.asarray(radius_m, float)[1:-1]
+        arc = np.isfinite(r)
+        if np.any(arc):
+            a, ts = self.config.a_max_m_s2, self.ts_s
+            theta = path.turn_angles_rad()[1:-1]
+
+            def turned_within_a_period(turn: np.ndarray) -> np.ndarray:  # v_j: |Δv| = 2 v sin(turn/2) <= a T
+                half = np.sin(0.5 * np.minimum(turn, np.pi))
+                return np.where(half > 1e-12, a * ts / (2.0 * np.maximum(half, 1e-12)), np.inf)
+
+            # an arc's whole turn (runs of vertices with the same radius): a short arc, crossed within
+            # a period, needs only that much, however small its radius
+            start = np.concatenate([[True], np.abs(np.diff(np.where(arc, r, -1.0))) > 1e-12])
+            group = np.cumsum(start) - 1
+            whole = np.bincount(group, weights=np.where(arc, theta, 0.0))[group]
+            centripetal = np.maximum(np.sqrt(a * np.where(arc, r, 0.0)), turned_within_a_period(whole))
+            v[arc] = np.minimum(v[arc], np.minimum(centripetal, turned_within_a_period(theta))[arc])
+        return v
 
     def _cluster_turns_rad(self, path: Path) -> np.ndarray:
         """(K-2,) the turn of the cluster each inner vertex belongs to (capped at pi) [rad]."""
@@ -221,24 +405,31 @@ class TrajectoryTimer:
         theta = float(np.arccos(np.clip(here @ out, -1.0, 1.0)))
         if lead_m <= 0.0:
             return theta, self.arc_to_slow_m(self.junction_speed_m_s(theta))
-        lead = self._lead_points(lead_m)
-        joined = Path(np.vstack([lead, pts[1:]]))
+        joined, radius, turn, junction = self._join(pts, lead_m)
         s = joined.cumulative_m[1:-1]
-        v = np.maximum(self.corner_speed_m_s(self._cluster_turns_rad(joined)), self._reachable_m_s(s))
-        turns = joined.turn_angles_rad()[1:-1]
-        junction = float(np.hypot(*np.diff(lead, axis=0).T).sum())
-        at = np.abs(s - junction) < 1e-9
-        v[at] = [min(float(vi), self.junction_speed_m_s(float(t)))
-                 for vi, t in zip(v[at], turns[at], strict=True)]
-        deficit = max([self.arc_to_slow_m(float(vi)) - si for vi, si in zip(v, s, strict=True)], default=0.0)
+        v = np.maximum(self._corner_speeds(joined, radius, turn), self._reachable_m_s(s))
+        at = np.zeros(len(s), dtype=bool)
+        for j in [*self._carried_m(lead_m), junction]:
+            near = np.abs(s - j) < 1e-9
+            at |= near
+            v[near] = np.minimum(v[near], self.junction_speed_m_s(self._junction_turn_rad(joined, j)))
+        ahead = s - np.where(at, v * self.ts_s, 0.0)  # a junction's speed holds from one period before it
+        # a vertex that may be passed at the present speed or faster needs no braking (one within
+        # the next period, e.g. on an arc of the old path, is passed at that speed)
+        slower = v < self.speed_m_s
+        deficit = max([self.arc_to_slow_m(float(vi)) - si
+                       for vi, si in zip(v[slower], ahead[slower], strict=True)], default=0.0)
         return theta, lead_m + max(deficit, 0.0)
 
-    def _lead_points(self, lead_m: float) -> np.ndarray:
-        """(M, 2) the current path from the reference to arc length sigma + lead_m."""
+    def _lead_points(self, lead_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(M, 2) the current path from the reference to arc length sigma + lead_m, and (M,) the arc
+        radius [m] and cluster turn [rad] of each of these points (inf and NaN at both ends)."""
         p, s0 = self.path, self.sigma_m
         s1 = min(s0 + lead_m, p.length_m)
         inner = (p.cumulative_m > s0 + 1e-12) & (p.cumulative_m < s1 - 1e-12)
-        return np.vstack([p.point_at(s0), p.points_m[inner], p.point_at(s1)])
+        points = np.vstack([p.point_at(s0), p.points_m[inner], p.point_at(s1)])
+        return (points, np.concatenate([[np.inf], self._radius[inner], [np.inf]]),
+                np.concatenate([[np.nan], self._turn[inner], [np.nan]]))
 
     @property
     def junction_m(self) -> float | None:
@@ -286,12 +477,16 @@ class TrajectoryTimer:
     def _v_geometric(self, sigma: float) -> float:
         """Limit from the corners ahead and the end of the path."""
         v = float(self._v_stop(np.array(self.path.length_m - sigma)))
+        cum = self.path.cumulative_m
+        segment = int(np.clip(np.searchsorted(cum, sigma, side="right") - 1, 0, len(cum) - 2))
+        v = min(v, float(self._chord_v[segment]))  # on an arc: its speed all along it
         ahead = self._corner_s > sigma + 1e-9
         if np.any(ahead):
             d = self._corner_s[ahead] - sigma
             # Reach each corner at no more than its speed: v^2 <= v_c^2 + 2 a d (discrete form).
             a, ts = self.config.a_max_m_s2, self.ts_s
             vc = self._corner_v[ahead]
+            d = np.maximum(d - self._corner_lead[ahead], 0.0)
             lim = -0.5 * a * ts + np.sqrt((vc + 0.5 * a * ts) ** 2 + 2.0 * a * d)
             v = min(v, float(np.min(lim)))
         return v
@@ -337,7 +532,7 @@ class TrajectoryTimer:
         stop = length if stop_at_m is None else float(np.clip(stop_at_m, self.sigma_m, length))
         prev, here = self._prev_m, self.path.point_at(s)
         junctions = np.array(self._junctions)
-        violated = False
+        violated = False  # a junction step of this period whose acceleration bound could not be held
         for k in range(h1):
             sigma[k], speed[k] = s, v
             v_geo = min(self._v_geometric(s), float(self._v_stop(np.array(stop - s))))
@@ -345,17 +540,25 @@ class TrajectoryTimer:
             # On arrival the speed of the last stretch stays for one period (the braking curve
             # then gives 0), so the speed never drops by more than a T per period.
             s_new = min(s + v_new * self.ts_s, length, max(stop, s))
-            if np.any((s - v * self.ts_s - 1e-9 <= junctions) & (junctions <= s_new + 1e-9)):
+            at_junction = np.any((s - v * self.ts_s - 1e-9 <= junctions) & (junctions <= s_new + 1e-9))
+            if at_junction or self._on_arc(s - v * self.ts_s, s_new):
                 s_new, v_new, ok = self._hold_acceleration(prev, here, s, v, v_new, min(v_geo, v + a_dt),
                                                            length, stop)
-                violated |= k == 0 and not ok
-            if junctions.size:  # the last two points, for the acceleration held at a junction
-                prev, here = here, self.path.point_at(s_new)
+                violated |= k == 0 and at_junction and not ok
+            prev, here = here, self.path.point_at(s_new)  # the last two points, for the acceleration held
             s, v = s_new, v_new
         self.junction_violations += int(violated)
         self._prev_m = self.path.point_at(sigma[0])
         self.sigma_m, self.speed_m_s = float(sigma[1]), float(speed[1])
         return self.path.point_at(sigma)
+
+    def _on_arc(self, s0_m: float, s1_m: float) -> bool:
+        """Whether arc lengths [s0, s1] touch a chord of a rounded corner's arc."""
+        if not np.isfinite(self._chord_v).any():
+            return False
+        cum = self.path.cumulative_m
+        i0, i1 = np.clip(np.searchsorted(cum, [s0_m, s1_m], side="right") - 1, 0, len(cum) - 2)
+        return bool(np.isfinite(self._chord_v[i0:i1 + 1]).any())
 
     def _hold_acceleration(self, prev: np.ndarray, here: np.ndarray, s: float, v: float, v_want: float,
                            v_hi: float, length: float, stop: float) -> tuple[float, float, bool]:

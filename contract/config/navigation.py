@@ -60,11 +60,14 @@ class TimingConfig:
     scale_rate_per_s: float = 0.05  # w0: scale rate that halves the speed
     min_fraction: float = 0.1  # f_min: the reference never stalls on the error factor alone
     # [m] vertices closer than this share the speed of their whole turn (octagon edges ~0.24 m, so
-    # 0.5 m joins one obstacle's split corner); 0: per vertex, as before issue 15 (the built-in default)
-    corner_cluster_m: float = 0.0
+    # 0.5 m joins one obstacle's split corner into one turn); 0: each vertex its own speed
+    corner_cluster_m: float = 0.5
     # replans brake along the old path into a junction the reference can turn at within a_max
-    # (issue 15); off by default (as before): on, the maze's IDMPC route changes and fails its memory test
-    replan_lead_in: bool = False
+    # (issue 15); False: a new path is followed from the reference at its present speed
+    replan_lead_in: bool = True
+    # [m] the reference turns on arcs that stay this close to the path's corners (inside the
+    # planning margin, which must be at least twice as large): a curve the MPC can follow; 0: sharp
+    corner_reserve_m: float = 0.03
 
     def __post_init__(self) -> None:
         for name in (
@@ -76,6 +79,8 @@ class TimingConfig:
         ):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name}: expected > 0, got {getattr(self, name)}")
+        if not 0.0 <= self.corner_reserve_m <= 1.0:
+            raise ValueError(f"corner_reserve_m: expected in [0, 1] m, got {self.corner_reserve_m}")
         if not 0.0 <= self.corner_cluster_m <= 10.0:
             raise ValueError(f"corner_cluster_m: expected in [0, 10] m, got {self.corner_cluster_m}")
         if not 0.0 <= self.v_corner_m_s <= self.v_max_m_s:
@@ -188,6 +193,12 @@ def parse_navigation(s: Section, robot_ids: tuple[str, ...], offsets_m: np.ndarr
         scaling=_sub(s, "scaling", ScalingConfig),
     )
     s.done()
+    if cfg.timing.corner_reserve_m > 0.5 * cfg.margin_m + 1e-12:
+        # the waiting rule lets the reference go where the formation keeps half the margin, less
+        # the reserve: that must not be negative
+        raise s.error("timing.corner_reserve_m", f"{cfg.timing.corner_reserve_m} m is more than half of "
+                      f"margin_m ({cfg.margin_m} m): the rounded corners would cut into the waiting "
+                      "rule's half")
     if cfg.plate_size_m is not None:
         if np.any(np.asarray(cfg.plate_size_m) <= 0):
             raise s.error("plate_size_m", "both sides must be > 0")

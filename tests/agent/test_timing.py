@@ -53,14 +53,15 @@ def test_speed_at_a_right_angle_corner_is_at_most_the_corner_speed():
 
 def test_a_turn_split_into_two_vertices_is_one_corner_only_when_clustered():
     # Two vertices 0.2 m apart turning by 40 degrees each (an octagon's split corner). Per vertex
-    # (corner_cluster_m = 0, the default) each is taken at v_c(40 deg); clustered, at v_c(80 deg),
+    # (corner_cluster_m = 0) each is taken at v_c(40 deg); clustered, at v_c(80 deg),
     # with v_c(theta) = v_corner + (v_max - v_corner) cos(theta).
     t = np.radians(40.0)
     pts = np.array([[0.0, 0.0], [3.0, 0.0], [3.0 + 0.2 * np.cos(t), 0.2 * np.sin(t)]])
     pts = np.vstack([pts, pts[-1] + 3.0 * np.array([np.cos(2 * t), np.sin(2 * t)])])
     first = Path(pts).cumulative_m[1]
     for cluster_m, theta in ((0.0, t), (0.5, 2 * t)):
-        cfg = TimingConfig(v_max_m_s=0.4, a_max_m_s2=0.1, v_corner_m_s=0.05, corner_cluster_m=cluster_m)
+        cfg = TimingConfig(v_max_m_s=0.4, a_max_m_s2=0.1, v_corner_m_s=0.05, corner_cluster_m=cluster_m,
+                           corner_reserve_m=0.0)  # the vertices themselves (sharp), not rounded
         timer = TrajectoryTimer(np.zeros(2), TS, H, cfg, path=pts)
         sigma, speed, _ = run(timer, 200)
         v_c = 0.05 + 0.35 * np.cos(theta)
@@ -69,13 +70,14 @@ def test_a_turn_split_into_two_vertices_is_one_corner_only_when_clustered():
         assert speed[k] >= v_c - cfg.a_max_m_s2 * TS - 1e-9  # and no slower than its own rule asks
 
 
-def test_the_opt_in_timing_options_load_from_a_fleet_file_and_are_checked(tmp_path):
-    base = load_fleet(resolve("five_maze", "fleets")).navigation.timing
-    assert (base.replan_lead_in, base.corner_cluster_m) == (False, 0.0)  # as before issue 15
-    on = load_fleet(resolve("five_maze_lead_in", "fleets")).navigation.timing
-    assert (on.replan_lead_in, on.corner_cluster_m) == (True, 0.5)
+def test_the_safe_reference_is_every_built_in_fleets_and_its_options_are_checked(tmp_path):
+    for name in ("five_transport", "five_maze", "four_hardware"):  # every built-in navigation fleet
+        on = load_fleet(resolve(name, "fleets")).navigation.timing
+        assert (on.replan_lead_in, on.corner_cluster_m, on.corner_reserve_m) == (True, 0.5, 0.03), name
+    assert (TimingConfig().replan_lead_in, TimingConfig().corner_cluster_m) == (True, 0.5)
     for key, value, message in (("replan_lead_in", 1, "true or false"), ("corner_cluster_m", -0.1, ">= 0"),
-                                ("corner_cluster_m", 20.0, r"\[0, 10\]")):
+                                ("corner_cluster_m", 20.0, r"\[0, 10\]"),
+                                ("corner_reserve_m", 0.06, "more than half of margin_m")):
         path = tmp_path / f"{key}.yaml"
         path.write_text(f"extends: five_maze\nnavigation:\n  timing:\n    {key}: {value}\n")
         with pytest.raises(ConfigError, match=rf"navigation\.timing\.{key}.*{message}") as err:
@@ -193,7 +195,8 @@ def test_the_reference_never_passes_the_stop_point_and_brakes_within_the_acceler
 
 
 def test_remaining_path_starts_at_the_reference_and_keeps_the_corners_ahead():
-    timer = TrajectoryTimer(np.zeros(2), TS, H, path=np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]]))
+    sharp = TimingConfig(corner_reserve_m=0.0)  # the path's own vertices
+    timer = TrajectoryTimer(np.zeros(2), TS, H, sharp, path=np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]]))
     run(timer, 30)
     rest = timer.remaining_path()
     assert np.allclose(rest.points_m[0], timer.position_m)
