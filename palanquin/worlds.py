@@ -198,7 +198,7 @@ def _draw(rng, seed, fleet, tight, nominal, length, half, n_features, fixed_kind
     return World(seed, kinds, tuple(obstacles), bounds, start, goal, path)
 
 
-def write_worlds(seeds: list[int], out: Path, fleet_name: str = "five_maze_lead_in", *,
+def write_worlds(seeds: list[int], out: Path, fleet_name: str = "five_maze", *,
                  duration_s: float = 90.0, beams: int = 180, length_m: float = 9.0,
                  half_width_m: float = 3.5, features: int | None = None, cycle: bool = False) -> list[Path]:
     """Write one scenario file per seed into ``out``; return their paths (see :func:`generate`).

@@ -14,8 +14,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--count", type=Number(ge=1, le=10_000, integer=True), default=1,
                    help="how many worlds, seeds seed .. seed+count-1")
     p.add_argument("--fleet", default=None,
-                   help="built-in fleet name or fleet YAML with navigation (default: five_maze with "
-                   "issue 15's opt-in replan lead-in and corner clusters; with --batch four_worlds)")
+                   help="built-in fleet name or fleet YAML with navigation (default: five_maze; "
+                   "with --batch four_worlds)")
     p.add_argument("--batch", action="store_true",
                    help="the worlds of the test batch (tests/scenarios/test_generated_worlds.py): 6 m x 6 m, "
                    "one feature each, seed s gets the kind s mod 5")
@@ -27,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def main(args: argparse.Namespace) -> int:
     from palanquin.worlds import write_worlds
 
-    fleet = args.fleet or ("four_worlds" if args.batch else "five_maze_lead_in")
+    fleet = args.fleet or ("four_worlds" if args.batch else "five_maze")
     shape = {"length_m": 6.0, "half_width_m": 3.0, "cycle": True} if args.batch else {}
     files = write_worlds(list(range(args.seed, args.seed + args.count)), args.out, fleet,
                          duration_s=args.duration, **shape)

@@ -1,7 +1,7 @@
 """The reference across replans: continuous in position, within its acceleration bound.
 
-With the opt-in ``navigation.timing.replan_lead_in`` and ``corner_cluster_m`` (issue 15; off in
-the built-in fleets, see docs/results.md) the real :class:`agent.navigator.Navigator` (mapping,
+With the built-in fleets' ``navigation.timing`` (issue 15: ``replan_lead_in``, ``corner_cluster_m``,
+``corner_reserve_m``; docs/results.md) the real :class:`agent.navigator.Navigator` (mapping,
 replanning, scaling, timing) drives a kinematic formation (the COM on its reference) through
 the built-in maze (its first 360 steps; the whole maze with PALANQUIN_WORLD_BATCH=1) and
 through the u_trap world of issue 15, where the U's back wall turns the path back by about
@@ -18,14 +18,12 @@ cluster, which bounds the speed, not the direction change per period (docs/resul
 
 from __future__ import annotations
 
-import dataclasses
 import os
 
 import numpy as np
 import pytest
 
 from agent.navigator import Navigator
-from contract.config.fleet import FleetConfig
 from contract.config.scenario import load_scenario
 from contract.messages import Scan
 from sim.world import Obstacles
@@ -39,16 +37,9 @@ def _scan(sensor: np.ndarray, world: list[np.ndarray], k: int) -> Scan:
                 ranges_m=np.hypot(*rel.T))
 
 
-def opt_in(fleet: FleetConfig) -> FleetConfig:
-    """The fleet with issue 15's opt-in reference: lead-in at replans, corners per 0.5 m cluster."""
-    nav = fleet.navigation
-    timing = dataclasses.replace(nav.timing, replan_lead_in=True, corner_cluster_m=0.5)
-    return dataclasses.replace(fleet, navigation=dataclasses.replace(nav, timing=timing))
-
-
 def drive(name: str, steps: int) -> dict:
     sc = load_scenario(name)
-    fleet = opt_in(sc.fleet)
+    fleet = sc.fleet
     world = [o.polygon_m for o in sc.world.obstacles]
     obstacles = Obstacles(world)
     com = sc.start_m.mean(axis=0)
@@ -83,8 +74,9 @@ def drive(name: str, steps: int) -> dict:
             "goal": sc.reference.com_m}
 
 
-U_TRAP_GAP = ("issue 15, not met: in u_trap some junctions ask for a speed that braking from the lead-in "
-              "can no longer reach; up to 2.4 a_max on 19 % of the junction steps (docs/results.md)")
+U_TRAP_GAP = ("issue 15, not met: in u_trap a replan at 0.4 m/s supersedes one whose junction (a 10 degree "
+              "turn 0.2 m ahead) becomes an ordinary vertex of the new lead-in, taken at its corner speed: "
+              "2 of 26 junction steps over the bound, up to 1.8 a_max (docs/results.md)")
 
 
 LONG = pytest.mark.skipif(os.environ.get("PALANQUIN_WORLD_BATCH") != "1",

@@ -9,5 +9,3 @@ navigation:
   timing:
     v_max_m_s: 0.4           # COM reference speed, inside the robots' 0.5 m/s
     a_max_m_s2: 0.1
-    corner_cluster_m: 0.0    # [m] per vertex: the maze's memory test is tuned on it (docs/results.md)
-    replan_lead_in: false    # off: with the lead-in the IDMPC maze route misses its pocket (docs/results.md)

@@ -17,5 +17,6 @@ navigation:
     v_max_m_s: 0.25          # COM reference speed, half the robots' limit
     a_max_m_s2: 0.05         # gentle: a tenth of what the robots can do
     tracking_error_m: 0.3    # predicted COM lag that halves the speed (IDMPC lags ~0.1 m by design)
-    corner_cluster_m: 0.0    # [m] 0: each vertex its own corner speed (>0 joins a split turn, issue 15)
-    replan_lead_in: false    # replans follow the new path from the reference (opt-in lead-in: issue 15)
+    corner_cluster_m: 0.5    # [m] closer vertices share their whole turn's speed (octagon edge ~0.24 m)
+    replan_lead_in: true     # replans brake along the old path to a junction turned within a_max
+    corner_reserve_m: 0.03   # [m] of margin_m the reference may cut a corner by, on an arc (<= margin_m / 2)

@@ -23,5 +23,6 @@ navigation:
   timing:
     v_max_m_s: 0.2           # COM reference speed on the a-priori path
     a_max_m_s2: 0.05
-    corner_cluster_m: 0.0    # [m] per vertex (the a-priori path has no split corners)
-    replan_lead_in: false    # an a-priori path is never replanned
+    corner_cluster_m: 0.5    # [m] closer vertices share their whole turn's speed (as in every fleet)
+    replan_lead_in: true     # as in every fleet (an a-priori path is never replanned)
+    corner_reserve_m: 0.03   # [m] of margin_m the reference may cut a corner by, on an arc (<= margin_m / 2)

@@ -1,8 +1,8 @@
-# The generated-worlds batch (issue 15, tests/scenarios/test_generated_worlds.py): five_maze_lead_in's
+# The generated-worlds batch (issue 15, tests/scenarios/test_generated_worlds.py): five_maze's
 # robots, controller and navigation without the middle robot. The four corner robots span the
 # same 1.6 m x 1.0 m rectangle, so every passage, corner and clearance question is the same; one
 # agent fewer makes a run of the batch cheaper.
-extends: five_maze_lead_in
+extends: five_maze
 fleet: four-worlds
 robots:                    # the five_plate corners, counter-clockwise from the top left
   - {id: r1, marker: 1, offset: [-0.8, 0.5]}

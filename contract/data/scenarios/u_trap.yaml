@@ -5,7 +5,7 @@ description: >
   comes into view the new path turns back by about 150 degrees; the reference has to brake
   before it reverses, and the S-bend's corners have to be taken slowly enough that the
   formation does not cut them.
-fleet: five_maze_lead_in   # five_maze with the opt-in lead-in and corner clusters
+fleet: five_maze
 start:                       # the formation itself, COM at [0, 0]
   r1: [-0.8, 0.5]
   r2: [-0.8, -0.5]
