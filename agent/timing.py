@@ -53,6 +53,7 @@ from agent.planning import Path
 from contract.config.navigation import TimingConfig
 
 ARC_STEP_RAD = np.pi / 12  # [rad] a rounded corner's arc is drawn in chords of at most 15 degrees
+MERGE = 0.2  # fraction of the reserve: vertices closer than this to the one before them are one corner
 
 
 def round_corners(points_m: np.ndarray, reserve_m: float, sharp: np.ndarray | None = None, *,
@@ -96,6 +97,21 @@ def round_corners(points_m: np.ndarray, reserve_m: float, sharp: np.ndarray | No
     keep = np.zeros(k, dtype=bool) if sharp is None else np.asarray(sharp, dtype=bool)
     if k < 3 or reserve_m <= 0.0:
         return p.copy(), np.full(k, np.inf), np.arange(k)
+    # A vertex closer than MERGE of the reserve to the one before it (a planner's escape point, a
+    # junction next to a corner) is dropped: one corner split into two a millimetre apart would
+    # be an arc of a millimetre, taken as slowly as a turn within one period. The polyline moves
+    # by less than that, and the arcs are drawn within what is left of the reserve.
+    merge = MERGE * reserve_m
+    kept = [0]
+    for j in range(1, k - 1):
+        if keep[j] or np.hypot(*(p[j] - p[kept[-1]])) >= merge:
+            kept.append(j)
+    kept.append(k - 1)
+    index = np.array(kept)
+    if len(index) < k:
+        pts, radius, source = round_corners(p[index], reserve_m - merge, keep[index], a_m_s2=a_m_s2, ts_s=ts_s)
+        return pts, radius, index[source]
+    reserve_m -= merge
     d = np.diff(p, axis=0)
     length = np.hypot(*d.T)
     out, radius, source = [p[:1]], [[np.inf]], [[0]]

@@ -74,11 +74,6 @@ def drive(name: str, steps: int) -> dict:
             "goal": sc.reference.com_m}
 
 
-U_TRAP_GAP = ("issue 15, not met: in u_trap a replan at 0.4 m/s supersedes one whose junction (a 10 degree "
-              "turn 0.2 m ahead) becomes an ordinary vertex of the new lead-in, taken at its corner speed: "
-              "2 of 26 junction steps over the bound, up to 1.8 a_max (docs/results.md)")
-
-
 LONG = pytest.mark.skipif(os.environ.get("PALANQUIN_WORLD_BATCH") != "1",
                           reason="the whole maze takes ~20 s: PALANQUIN_WORLD_BATCH=1")
 
@@ -88,7 +83,7 @@ LONG = pytest.mark.skipif(os.environ.get("PALANQUIN_WORLD_BATCH") != "1",
 @pytest.mark.parametrize("name, steps", [
     ("maze", 360),
     pytest.param("maze", 1200, marks=LONG),
-    pytest.param("u_trap", 900, marks=pytest.mark.xfail(reason=U_TRAP_GAP, run=False)),
+    ("u_trap", 900),
 ])
 def test_reference_acceleration_stays_within_its_limit_across_every_replan(name, steps):
     run, budget = drive(name, steps), steps
