@@ -109,7 +109,8 @@ def round_corners(points_m: np.ndarray, reserve_m: float, sharp: np.ndarray | No
     kept.append(k - 1)
     index = np.array(kept)
     if len(index) < k:
-        pts, radius, source = round_corners(p[index], reserve_m - merge, keep[index], a_m_s2=a_m_s2, ts_s=ts_s)
+        pts, radius, source = round_corners(p[index], reserve_m - merge, keep[index], a_m_s2=a_m_s2,
+                                            ts_s=ts_s)
         return pts, radius, index[source]
     reserve_m -= merge
     d = np.diff(p, axis=0)
@@ -136,8 +137,12 @@ def round_corners(points_m: np.ndarray, reserve_m: float, sharp: np.ndarray | No
         left = 1.0 if u0[0] * u1[1] - u0[1] * u1[0] > 0.0 else -1.0
         centre = p[j] - t * u0 + r * left * np.array([-u0[1], u0[0]])
         phi = np.arctan2(*(p[j] - t * u0 - centre)[::-1]) + left * (theta / n) * np.arange(n + 1)
-        out.append(centre + r * np.c_[np.cos(phi), np.sin(phi)])
-        radius.append(np.full(n + 1, r)), source.append(np.full(n + 1, j))
+        arc = centre + r * np.c_[np.cos(phi), np.sin(phi)]
+        # two arcs that share a leg meet at its middle: one point, not two a rounding error apart
+        # (the direction between them would be noise, and a turn of noise a real one)
+        first = 1 if np.hypot(*(arc[0] - out[-1][-1])) < 1e-9 else 0
+        out.append(arc[first:])
+        radius.append(np.full(n + 1 - first, r)), source.append(np.full(n + 1 - first, j))
     out.append(p[-1:]), radius.append([np.inf]), source.append([k - 1])
     return np.concatenate(out), np.concatenate(radius), np.concatenate(source).astype(int)
 
