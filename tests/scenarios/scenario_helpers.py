@@ -38,12 +38,15 @@ def scenario_copy(name: str, tmp_path: Path, **overrides: object) -> Path:
     return out
 
 
-def run_scenario(name: str, scheme: str, tmp_path: Path, iterations: int | None = None,
-                 **overrides: object) -> tuple[dict, RunResult]:
-    """Run the modified copy with ``scheme``; return summary.json's dict and the run."""
+def run_scenario(name: str, scheme: str, tmp_path: Path, iterations: int | None = None, *,
+                 settle_s: float | None = None, **overrides: object) -> tuple[dict, RunResult]:
+    """Run the modified copy with ``scheme``; return summary.json's dict and the run.
+
+    ``settle_s``: end the run once the formation has rested at its goal this long (the duration
+    is then a cap); None: run the whole duration."""
     scenario = load_scenario(str(scenario_copy(name, tmp_path, **overrides)))
     fleet = scenario.fleet.with_scheme(scheme, iterations if scheme == "idmpc" else None)
-    result = run(dataclasses.replace(scenario, fleet=fleet))
+    result = run(dataclasses.replace(scenario, fleet=fleet), settle_s=settle_s)
     return summarize(result), result
 
 

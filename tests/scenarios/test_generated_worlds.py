@@ -4,9 +4,10 @@ Twenty seeded fair worlds (the batch of docs/results.md "Navigation in generated
 run with SDMPC and with IDMPC (n_max = 2) through the whole runtime (simulator peer, one agent
 per robot, the navigator, every message through the wire codec), no plate. Every goal must be
 reached without a single collision, and the robots' clearance is measured here, independently
-of the simulator's collision events, from the true positions against the true obstacles.
+of the simulator's collision events, from the true positions against the true obstacles, and must
+be at least what the navigation promises (:func:`promised_clearance_m`).
 
-What makes the batch cheaper: the fleet ``four_worlds`` (five_maze_lead_in's corner robots: the
+What makes the batch cheaper: the fleet ``four_worlds`` (five_maze's corner robots: the
 same 1.6 m x 1.0 m formation, one agent fewer), 6 m x 6 m arenas with one feature each (seed s
 gets ``FEATURES[s % 5]``: four each of block, passage, dead end, U-trap and S-bend), runs that
 end once the formation has settled at its goal, and the runs started in the background once the
@@ -128,3 +129,14 @@ def test_every_generated_world_is_crossed_without_collision_and_every_goal_reach
     assert s["outcome"] == "reached", s["outcome_reason"]
     assert s["collisions"]["total"] == 0, s["collision_events"]
     assert gap > 0.0
+    assert gap >= promised_clearance_m(sc.fleet) - 1e-9, (gap, promised_clearance_m(sc.fleet))
+
+
+def promised_clearance_m(fleet) -> float:
+    """What the navigation promises between a robot's rim and a true obstacle [m] (docs/results.md,
+    "Clearance: the margin against what the controller does"): the waiting rule lets the reference
+    bodies come within half of ``margin_m`` of the mapped surfaces, the rounded corners cut up to
+    ``timing.corner_reserve_m`` from that, and the MPC's deviation from the reference is covered by
+    what the map overstates a surface by (``mapping.pad_m`` >= 3 sigma of the scan noise)."""
+    nav = fleet.navigation
+    return 0.5 * nav.margin_m - nav.timing.corner_reserve_m

@@ -31,6 +31,11 @@ from tests.scenarios.scenario_helpers import (
 )
 
 COARSE = {"physics": {"dt_s": 0.01}}
+# scenario -> a run ends once the formation has rested at its goal this long (COM within 5 cm,
+# every robot slower than 1 cm/s; its duration is then a cap). Not for the plate runs: there the
+# COM rests while the shape still converges under the plate (narrow_passage, SDMPC: 6 cm off
+# when its COM had rested, against the test's 5 cm), so they run their whole duration.
+SETTLE_S = {"maze": 2.0, "hardware_experiment": 2.0}
 # scenario -> the overrides of its test copy (besides the duration)
 OVERRIDES = {"plate_transport": COARSE, "narrow_passage": COARSE, "maze": {}, "hardware_experiment": {}}
 
@@ -38,7 +43,8 @@ OVERRIDES = {"plate_transport": COARSE, "narrow_passage": COARSE, "maze": {}, "h
 def _job(name: str, scheme: str, iterations: int | None, duration_s: float, tmp: Path) -> tuple:
     where = tmp / f"{name}-{scheme}"
     where.mkdir(parents=True, exist_ok=True)
-    return run_scenario, (name, scheme, where, iterations), {"duration_s": duration_s, **OVERRIDES[name]}
+    kwargs = {"duration_s": duration_s, "settle_s": SETTLE_S.get(name), **OVERRIDES[name]}
+    return run_scenario, (name, scheme, where, iterations), kwargs
 
 
 def background_jobs(items, tmp: Path) -> dict:
@@ -55,7 +61,11 @@ def background_jobs(items, tmp: Path) -> dict:
 
 def result_of(name: str, scheme: str, iterations: int | None, duration_s: float, tmp_path: Path):
     """(summary, result) of the scenario's run: the background's, or run here when none was started."""
-    return BACKGROUND.result((name, scheme), _job(name, scheme, iterations, duration_s, tmp_path))
+    summary, result = BACKGROUND.result((name, scheme), _job(name, scheme, iterations, duration_s, tmp_path))
+    c = summary["clearance_m"]["robot_obstacle"]
+    print(f"{name} {scheme}: {summary['outcome']} in {result.steps} steps, smallest robot-obstacle clearance "
+          f"{c['min_m']:.4f} m ({c['robot']}, {c['obstacle']}, t = {c['t_s']:.1f} s)")
+    return summary, result
 
 
 def scenario(name: str):
@@ -107,8 +117,9 @@ def test_narrow_passage_is_passed_shrunken_and_the_goal_reached_at_full_size(
     assert nominal_shape_error_m(result)[-1] < 0.05
 
 
-# IDMPC lags its reference (~0.1 m) and the timing slows it for that: it needs 193 s to the goal
-@pytest.mark.parametrize("scheme, iterations, duration_s", [("sdmpc", None, 140.0), ("idmpc", 2, 210.0)])
+# caps (the runs end once settled): to the goal in 185 s (SDMPC) and 237 s (IDMPC, which lags its
+# reference by ~0.1 m and is slowed for that) with the lead-in, corner clusters and rounded corners
+@pytest.mark.parametrize("scheme, iterations, duration_s", [("sdmpc", None, 200.0), ("idmpc", 2, 255.0)])
 @scenario("maze")
 def test_maze_enters_each_dead_end_at_most_once_and_reaches_the_goal(
     tmp_path, scheme, iterations, duration_s
@@ -133,7 +144,11 @@ def test_maze_enters_each_dead_end_at_most_once_and_reaches_the_goal(
     nav = fleet.navigation
     footprint = footprint_m(fleet.offsets_m, nav.scaling.min_scale, 0.5 * fleet.robot.diameter_m,
                             nav.margin_m)  # the clearance the navigator plans with
-    back = [p for p in polygons if in_box(np.mean(p, axis=0)[None], 8.7, -2.2, 9.5, 1.6)[0]]
+    # the pocket's back wall as mapped: the polygons holding part of the line 1 cm behind its face
+    # (x = 9.0, what the scans see), clear of its ends. A scan may have merged the wall with the
+    # unseen space behind it, and then the polygon's centroid lies behind the wall.
+    line = np.c_[np.full(50, 9.01), np.linspace(-2.0, 1.4, 50)]
+    back = [p for p in polygons if points_in_polygon(line, p).any()]
     assert len(back) >= 1
     forgetful = [p for p in polygons if not any(p is b for b in back)]
     for polys, remembers in ((polygons, True), (forgetful, False)):
