@@ -197,6 +197,7 @@ class TrajectoryTimer:
         self._corner_v = np.zeros(0)
         self._corner_lead = np.zeros(0)
         self._chord_v = np.full(1, np.inf)  # (K-1,) the speed cap on each chord of an arc [m/s]
+        self._has_arcs = False
         self._junctions: list[float] = []  # arc lengths of replan junctions on the path
         self._prev_m = start.copy()  # r_rc one period ago (the discrete acceleration's third point)
         self.junction_violations = 0  # junction steps whose acceleration bound could not be held
@@ -263,6 +264,7 @@ class TrajectoryTimer:
             seg <= 2.0 * r0 * np.sin(0.5 * ARC_STEP_RAD) + 1e-9)
         v = np.concatenate([[np.inf], self._corner_v, [np.inf]])
         self._chord_v = np.where(chord, np.minimum(v[:-1], v[1:]), np.inf)
+        self._has_arcs = bool(np.isfinite(self._chord_v).any())
 
     def _junction_turn_rad(self, path: Path, junction_m: float) -> float:
         """The turn at a junction and at every vertex closer behind it than two periods at its
@@ -498,9 +500,10 @@ class TrajectoryTimer:
     def _v_geometric(self, sigma: float) -> float:
         """Limit from the corners ahead and the end of the path."""
         v = float(self._v_stop(np.array(self.path.length_m - sigma)))
-        cum = self.path.cumulative_m
-        segment = int(np.clip(np.searchsorted(cum, sigma, side="right") - 1, 0, len(cum) - 2))
-        v = min(v, float(self._chord_v[segment]))  # on an arc: its speed all along it
+        if self._has_arcs:  # on an arc: its speed all along it
+            cum = self.path.cumulative_m
+            segment = min(max(int(np.searchsorted(cum, sigma, side="right")) - 1, 0), len(cum) - 2)
+            v = min(v, float(self._chord_v[segment]))
         ahead = self._corner_s > sigma + 1e-9
         if np.any(ahead):
             d = self._corner_s[ahead] - sigma
@@ -553,6 +556,7 @@ class TrajectoryTimer:
         stop = length if stop_at_m is None else float(np.clip(stop_at_m, self.sigma_m, length))
         prev, here = self._prev_m, self.path.point_at(s)
         junctions = np.array(self._junctions)
+        track = bool(junctions.size) or self._has_arcs
         violated = False  # a junction step of this period whose acceleration bound could not be held
         for k in range(h1):
             sigma[k], speed[k] = s, v
@@ -561,12 +565,14 @@ class TrajectoryTimer:
             # On arrival the speed of the last stretch stays for one period (the braking curve
             # then gives 0), so the speed never drops by more than a T per period.
             s_new = min(s + v_new * self.ts_s, length, max(stop, s))
-            at_junction = np.any((s - v * self.ts_s - 1e-9 <= junctions) & (junctions <= s_new + 1e-9))
-            if at_junction or self._on_arc(s - v * self.ts_s, s_new):
+            at_junction = junctions.size and np.any((s - v * self.ts_s - 1e-9 <= junctions)
+                                                    & (junctions <= s_new + 1e-9))
+            if at_junction or (self._has_arcs and self._on_arc(s - v * self.ts_s, s_new)):
                 s_new, v_new, ok = self._hold_acceleration(prev, here, s, v, v_new, min(v_geo, v + a_dt),
                                                            length, stop)
                 violated |= k == 0 and at_junction and not ok
-            prev, here = here, self.path.point_at(s_new)  # the last two points, for the acceleration held
+            if track:  # the last two points, for the acceleration held
+                prev, here = here, self.path.point_at(s_new)
             s, v = s_new, v_new
         self.junction_violations += int(violated)
         self._prev_m = self.path.point_at(sigma[0])
@@ -575,8 +581,6 @@ class TrajectoryTimer:
 
     def _on_arc(self, s0_m: float, s1_m: float) -> bool:
         """Whether arc lengths [s0, s1] touch a chord of a rounded corner's arc."""
-        if not np.isfinite(self._chord_v).any():
-            return False
         cum = self.path.cumulative_m
         i0, i1 = np.clip(np.searchsorted(cum, [s0_m, s1_m], side="right") - 1, 0, len(cum) - 2)
         return bool(np.isfinite(self._chord_v[i0:i1 + 1]).any())
@@ -586,6 +590,10 @@ class TrajectoryTimer:
         """The speed closest to v_want in [v - a T, v_hi] whose step keeps
         |r(k+1) - 2 r(k) + r(k-1)| <= a T^2; the least violating one if none does."""
         a_dt, ts = self.config.a_max_m_s2 * self.ts_s, self.ts_s
+        want = max(v_want, 0.0)
+        s_want = min(s + want * ts, length, max(stop, s))
+        if np.linalg.norm(self.path.point_at(s_want) - 2.0 * here + prev) <= a_dt * ts * (1.0 + 1e-9):
+            return float(s_want), float(want), True  # the step asked for keeps it (the grid would choose it)
         for n in (41, 801):  # a coarse grid first; the feasible set can be a narrow interval
             grid = np.linspace(v - a_dt, max(v_hi, v - a_dt), n)
             cand = np.unique(np.clip(np.concatenate([[v_want], grid]), 0.0, None))
