@@ -229,10 +229,7 @@ class Navigator:
             # (the scale rounded up to a hundredth: at most 5 mm larger, and the expanded map is
             # computed once per hundredth instead of every step)
             scale = np.ceil(max(state.scale, self.measured_scale(positions_m)) * 100.0 - 1e-9) / 100.0
-            # the margin left is half of margin_m less what the rounded corners may cut from it, as
-            # much as a sharp path at its full margin leaves
-            here = footprint_m(self.offsets_m, scale, self.radius_m,
-                               0.5 * self.cfg.margin_m - self.cfg.timing.corner_reserve_m)
+            here = footprint_m(self.offsets_m, scale, self.radius_m, 0.5 * self.cfg.margin_m)
             stop = free_arc_length(self.timer.path, self.timer.sigma_m, polygons, here)
             smallest = scale <= self.cfg.scaling.min_scale + 0.01 + 1e-9
             at_rest = self.timer.speed_m_s == 0.0 and stop <= self.timer.sigma_m + 1e-6

@@ -29,7 +29,7 @@ on a curve the formation can follow instead of in one point, and the MPC need no
 to follow it. On an arc of radius R the speed is at most sqrt(a R) (centripetal acceleration
 within a) and v_c(theta) of its corner's cluster where the corner was (its middle); the reserve
 is taken from the planning margin, so the navigator checks paths for being blocked with
-``margin_m - corner_reserve_m`` and its waiting rule leaves ``margin_m / 2 - corner_reserve_m``.
+``margin_m - corner_reserve_m`` (its waiting rule keeps half the margin on the rounded path).
 
 With ``replan_lead_in`` (off: a replanned path is followed from the reference's projection onto
 it at the present speed, as before issue 15) a replan never makes the reference jump. The new

@@ -135,8 +135,9 @@ def test_every_generated_world_is_crossed_without_collision_and_every_goal_reach
 def promised_clearance_m(fleet) -> float:
     """What the navigation promises between a robot's rim and a true obstacle [m] (docs/results.md,
     "Clearance: the margin against what the controller does"): the waiting rule lets the reference
-    bodies come within half of ``margin_m`` of the mapped surfaces, the rounded corners cut up to
-    ``timing.corner_reserve_m`` from that, and the MPC's deviation from the reference is covered by
-    what the map overstates a surface by (``mapping.pad_m`` >= 3 sigma of the scan noise)."""
+    bodies come within half of ``margin_m`` of the mapped surfaces, the rounded corners may spend
+    ``timing.corner_reserve_m`` of that, and the MPC's deviation from the reference must fit in the
+    rest plus what the map overstates a surface by (``mapping.pad_m`` >= 3 sigma of the scan noise):
+    measured by this batch, not enforced."""
     nav = fleet.navigation
     return 0.5 * nav.margin_m - nav.timing.corner_reserve_m
