@@ -1,6 +1,10 @@
 """`palanquin swarm --lockstep` (separate processes, real Zenoh on 127.0.0.1) reproduces the
 in-process runner's trajectories to 1e-9 — both schemes, with and without the plate and the
-navigation pipeline (design principle 2)."""
+navigation pipeline (design principle 2).
+
+formation_acquisition with SDMPC (the fleet's own scheme) is not run here: the module-scoped swarm
+of tests/swarm/test_swarm_processes.py is that run (6 s of it), and its tests make the same
+comparison (positions and velocities to 1e-9, no candidate used, no late command)."""
 
 from __future__ import annotations
 
@@ -14,7 +18,6 @@ from palanquin.runner import run
 from palanquin.swarm import run_swarm
 
 CASES = [
-    ("formation_acquisition", "sdmpc", None, 5.0),
     ("formation_acquisition", "idmpc", 1, 5.0),
     ("plate_transport", "sdmpc", None, 10.0),
     ("plate_transport", "idmpc", 2, 10.0),

@@ -2,7 +2,8 @@
 formation_acquisition in lockstep, with a plain Zenoh subscriber listening from outside.
 
 One swarm run (module fixture) serves the tests; its trajectories are compared with the
-in-process runner, which runs the same nodes on the deterministic in-memory bus.
+in-process runner, which runs the same nodes on the deterministic in-memory bus. (It is also
+tests/runtime/test_equivalence.py's case of formation_acquisition with the fleet's SDMPC.)
 """
 
 from __future__ import annotations
@@ -92,9 +93,16 @@ def test_lockstep_swarm_follows_the_in_process_runners_trajectories(swarm_run):
         rows = list(csv.DictReader(fh))
     ids = summary["robots"]
     xy = np.array([[float(r["x"]), float(r["y"])] for r in rows]).reshape(-1, len(ids), 2)
-    ref = run(load_scenario(SCENARIO), duration_s=DURATION_S)
+    v = np.array([[float(r["vx"]), float(r["vy"])] for r in rows]).reshape(-1, len(ids), 2)
+    scenario = load_scenario(SCENARIO)
+    assert scenario.fleet.controller.scheme == "sdmpc"  # the fleet's own scheme: the swarm's default
+    ref = run(scenario, duration_s=DURATION_S)
+    assert xy.shape == ref.positions.shape
+    assert np.abs(ref.positions[-1] - ref.positions[0]).max() > 0.1  # the robots did move
     # trace.csv holds every float in its shortest exact form: the comparison is to 1e-9.
     np.testing.assert_allclose(xy, ref.positions, rtol=0.0, atol=1e-9)
+    np.testing.assert_allclose(v, ref.velocities, rtol=0.0, atol=1e-9)
+    assert summary["candidates_used"] == 0 and summary["late_commands"] == 0
 
 
 def test_an_outside_subscriber_hears_and_decodes_every_robots_plan_and_command_every_step(swarm_run):
