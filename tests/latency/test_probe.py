@@ -1,6 +1,7 @@
 """Probes: the NTP arithmetic against synthetic clocks with a known offset, payload sizes
 against the real messages, and live round trips over Zenoh on 127.0.0.1, straight and through
-a relay with a known added delay."""
+a relay with a known added delay (beside a control through a relay that adds nothing, whose
+own spread is what a loaded host is allowed to add: tests/latency/test_relay.py explains)."""
 
 from __future__ import annotations
 
@@ -134,12 +135,26 @@ def test_a_relay_in_front_of_the_responder_adds_its_delay_to_the_rtt(
     router: str, delay_up_ms: float, delay_down_ms: float
 ) -> None:
     base = measure(router, router)["r1"].rtt_s["median"]
+    # The control: the same round trips through a relay that adds nothing (its threads, the
+    # host's load meanwhile). Its median's excess over its fastest round trip is what the host
+    # added to a typical one; the min-RTT filter's uncertainty is half the fastest (estimate_offset).
+    with TcpRelay(parse_hostport(router), Impairment()) as relay:
+        c = measure(relay.endpoint, router)["r1"]
+    assert c.offset is not None
+    control_min = 2.0 * c.offset.uncertainty_s
+    host_ms = 1000.0 * (c.rtt_s["median"] - control_min)
     # The responder's session connects through the relay: its pongs go 'up', pings come 'down'.
     with TcpRelay(parse_hostport(router), Impairment(delay_ms=delay_up_ms),
                   Impairment(delay_ms=delay_down_ms)) as relay:
         s = measure(relay.endpoint, router)["r1"]
     added_ms = 1000.0 * (s.rtt_s["median"] - base)
-    assert abs(added_ms - (delay_up_ms + delay_down_ms)) < 1.5, f"added {added_ms:.2f} ms"
+    assert abs(added_ms - (delay_up_ms + delay_down_ms)) < 1.5 + host_ms, (
+        f"added {added_ms:.2f} ms (the host added {host_ms:.2f} ms to the control's median)")
+    # the fastest round trips of both: the host only ever adds, so these show the relay's hold alone
+    assert s.offset is not None
+    fastest_ms = 1000.0 * (2.0 * s.offset.uncertainty_s - control_min)
+    assert abs(fastest_ms - (delay_up_ms + delay_down_ms)) < 1.5, (
+        f"the fastest round trip: added {fastest_ms:.2f} ms")
     # Offsets assume symmetry: delaying only the pongs reads as a responder clock behind by half.
     assert s.offset is not None
     assert abs(1000.0 * s.offset.offset_s - (delay_down_ms - delay_up_ms) / 2.0) < 1.5

@@ -1,5 +1,14 @@
 """The impairment relay over real sockets on 127.0.0.1: the delay it adds, its jitter bounds,
-TCP loss as a retransmission hold with an intact stream, UDP loss, and the seeded draws."""
+TCP loss as a retransmission hold with an intact stream, UDP loss, and the seeded draws.
+
+On a loaded host a thread's wake-up may come late, and a relayed frame wakes two more threads
+than a straight one (the relay's reader and writer). The live measurements therefore take a
+control in the same test, the same frames through a relay that adds nothing, and allow for the
+host what that control met: its median's excess over its fastest frame, its frames that waited
+as long as a retransmission. The delay a relay adds is judged twice: between the fastest frames
+of both (the host only ever adds, so these show the relay's hold alone) and between the medians,
+within the fixed tolerance plus the control's own excess. On a quiet host the allowances are a
+few hundredths of a millisecond."""
 
 from __future__ import annotations
 
@@ -89,25 +98,42 @@ def one_way_s(imp: Impairment | None, count: int, spacing_s: float, seed: int = 
     return t[:, 1] - t[:, 0]
 
 
+def host_excess_ms(control_s: np.ndarray) -> float:
+    """What the host added to a typical frame of the control [ms]: its median over its fastest."""
+    return 1000.0 * float(np.median(control_s) - np.min(control_s))
+
+
 def test_tcp_relay_adds_the_configured_delay_within_one_millisecond_median() -> None:
     base = one_way_s(None, 60, 0.005)
+    control = one_way_s(Impairment(), 60, 0.005)  # the relay's own threads, nothing added
+    host_ms = host_excess_ms(control)
     for delay_ms in (5.0, 20.0):
-        added_ms = 1000.0 * (np.median(one_way_s(Impairment(delay_ms=delay_ms), 60, 0.005)) - np.median(base))
-        assert abs(added_ms - delay_ms) < 1.0, f"added {added_ms:.2f} ms for {delay_ms} ms"
+        relayed = one_way_s(Impairment(delay_ms=delay_ms), 60, 0.005)
+        added_ms = 1000.0 * (np.median(relayed) - np.median(base))
+        assert abs(added_ms - delay_ms) < 1.0 + host_ms, (
+            f"added {added_ms:.2f} ms for {delay_ms} ms (the host added {host_ms:.2f} ms to the control)")
+        fastest_ms = 1000.0 * (np.min(relayed) - np.min(control))
+        assert abs(fastest_ms - delay_ms) < 1.0, (
+            f"the fastest frame: added {fastest_ms:.2f} ms for {delay_ms} ms")
 
 
 def test_tcp_relay_jitter_stays_within_delay_plus_minus_jitter_and_keeps_order() -> None:
     # Frames 25 ms apart, more than 2 j, so the in-order rule never holds one behind another.
+    control = one_way_s(Impairment(), 50, 0.025)
     lat_ms = 1000.0 * one_way_s(Impairment(delay_ms=15.0, jitter_ms=8.0), 50, 0.025, seed=3)
     assert lat_ms.min() > 15.0 - 8.0 - 0.5
-    # a scheduling hiccup of the loaded machine may add to a few, never subtract
-    assert np.percentile(lat_ms, 90) < 15.0 + 8.0 + 1.0
+    # a scheduling hiccup of the loaded machine may add to a few, never subtract: as much as it
+    # added to the control's frames at the same percentile
+    host_p90_ms = 1000.0 * float(np.percentile(control, 90) - np.min(control))
+    assert np.percentile(lat_ms, 90) < 15.0 + 8.0 + 1.0 + host_p90_ms
     # uniform on [7, 23]: the sample spreads over most of the interval, centred on 15
-    assert abs(np.median(lat_ms) - 15.5) < 3.5 and lat_ms.max() - lat_ms.min() > 8.0
+    assert abs(np.median(lat_ms) - 15.5) < 3.5 + host_excess_ms(control)
+    assert lat_ms.max() - lat_ms.min() > 8.0
 
 
 def test_tcp_loss_holds_chunks_for_a_retransmission_timeout_and_delivers_every_byte() -> None:
     p, count, rto_ms = 0.2, 120, 10.0
+    control = one_way_s(Impairment(), count, 0.025)  # the same frames through a relay that adds nothing
     sink = StampSink()
     with TcpRelay(sink.address, Impairment(loss=p, rto_min_ms=rto_ms), seed=11) as relay:
         send_stamped(relay.address, count, 0.025)
@@ -118,9 +144,12 @@ def test_tcp_loss_holds_chunks_for_a_retransmission_timeout_and_delivers_every_b
     lat_ms = 1000.0 * np.array([a[2] - a[1] for a in sink.arrivals])
     # Each 12-byte frame is one segment, held with probability p: 4.5 sigma binomial bounds.
     assert abs(held - count * p) < 4.5 * math.sqrt(count * p * (1 - p)), f"{held} held of {count}"
-    # Every held frame waited at least the RTO; a loaded machine may delay a few others too.
+    # Every held frame waited at least the RTO; a loaded machine may delay a few others too: as
+    # many as it delayed the control's frames by as much
     long = int(np.sum(lat_ms > rto_ms - 0.5))
-    assert held <= long <= held + max(3, count // 20), f"{long} frames waited >= RTO, {held} held"
+    stalled = int(np.sum(1000.0 * (control - control.min()) > rto_ms - 0.5))
+    assert held <= long <= held + max(3, count // 20) + stalled, (
+        f"{long} frames waited >= RTO, {held} held, {stalled} of the control's waited as long")
 
 
 def test_retransmission_hold_probability_grows_with_the_chunk_segments_and_backs_off() -> None:
