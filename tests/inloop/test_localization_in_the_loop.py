@@ -2,10 +2,10 @@
 turns each frame into the pose frame the agents use, and the formation still completes.
 
 In process: :func:`palanquin.runner.run` with the rendered camera + localizer as its ``measure``
-hook, the whole of formation_acquisition. As a swarm: ``palanquin sim --with-localization``,
-a ``palanquin localize --source zenoh`` process and four agents over Zenoh in lockstep, short,
-compared step by step with the in-process run (the same images, the same localizer, from the
-calibration files the sim wrote).
+hook, formation_acquisition until the formation has settled (20 s of its 30). As a swarm:
+``palanquin sim --with-localization``, a ``palanquin localize --source zenoh`` process and four
+agents over Zenoh in lockstep, short, compared step by step with the in-process run (the same
+images, the same localizer, from the calibration files the sim wrote).
 """
 
 from __future__ import annotations
@@ -21,6 +21,10 @@ from palanquin.swarm import run_swarm
 
 SCENARIO = "formation_acquisition"
 SWARM_DURATION_S = 10.0  # 50 lockstep steps: the swarm case stays short
+# In process: the camera-fed run is within 0.2 mm of the goal and its shape from 18 s on, and its
+# largest distance from the truth-fed run (2.7 cm) is reached by 10 s (measured 10:05 UTC, 2026-12-17);
+# the scenario's 30 s only repeat the settled formation
+IN_PROCESS_S = 20.0
 
 
 def _com_error_m(positions: np.ndarray, com_ref: np.ndarray) -> np.ndarray:
@@ -31,15 +35,15 @@ def _com_error_m(positions: np.ndarray, com_ref: np.ndarray) -> np.ndarray:
 def test_formation_acquisition_completes_in_process_with_the_camera_in_the_loop():
     scenario = load_scenario(SCENARIO)
     loop = rendered_localization(scenario)
-    result = run(scenario, measure=loop.measure)
-    steps = int(round(scenario.duration_s / scenario.fleet.controller.ts_s))
+    result = run(scenario, duration_s=IN_PROCESS_S, measure=loop.measure)
+    steps = int(round(IN_PROCESS_S / scenario.fleet.controller.ts_s))
     assert loop.frames == steps and loop.missing == 0  # every robot seen in every frame
     final = result.positions[-1]
     assert _com_error_m(result.positions, scenario.reference.com_m)[-1] < 0.01
     assert np.abs(final - final.mean(axis=0) - scenario.fleet.offsets_m).max() < 0.01
     # The evidence is the simulator's truth, not the measurement: the truth-fed run differs
     # (the agents saw camera poses and finite-difference velocities), but by centimetres only.
-    truth = run(scenario)
+    truth = run(scenario, duration_s=IN_PROCESS_S)
     gap = np.abs(result.positions - truth.positions).max()
     assert 0.0 < gap < 0.05
 

@@ -48,7 +48,9 @@ def _lockstep(scenario: ScenarioConfig, measure: Callable[[PoseFrame], PoseFrame
 
 
 def test_formation_acquisition_completes_with_localization_in_the_loop():
-    scenario = load_scenario("formation_acquisition")
+    # 20 s of the scenario's 30: the formation has settled by 18 s (the camera-fed run is within
+    # 0.2 mm of its goal and shape from then on); the rest only repeats it
+    scenario = replace(load_scenario("formation_acquisition"), duration_s=20.0)
     assert scenario.fleet.controller.scheme == "sdmpc"
     truth_run = _lockstep(scenario, lambda frame: frame)
     loop = RenderedLocalization.overhead(scenario.fleet, ((0.0, 0.0), (7.0, 7.0)))  # 1600x1600
