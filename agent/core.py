@@ -17,7 +17,7 @@ from agent.disturbance import ForceObserver
 from agent.formation_model import FormationModel
 from agent.idmpc import CentralController, IdmpcController
 from agent.reference import Reference
-from agent.sdmpc import SdmpcController, assumed_positions
+from agent.sdmpc import SdmpcController, assumed_positions, obstacle_positions, shift_states
 from contract.config.fleet import FleetConfig
 from contract.messages import Command, CommandMode, Iterate, Plan, PoseFrame
 from contract.model import RobotModel
@@ -66,12 +66,25 @@ class SdmpcAgent:
         self.plans[plan.robot] = plan
         return True
 
-    def solve(self) -> tuple[Plan, SolveStats]:
-        """Solve (8) with whatever plans have arrived for this step (others are shifted)."""
+    def solve(self, stale: frozenset[int] = frozenset()) -> tuple[Plan, SolveStats]:
+        """Solve (8) with whatever plans have arrived for this step (others are shifted).
+
+        With ``controller.separation`` on, the robot keeps apart from the others' plans of this
+        step and the step before, and from where the others stand whose plans are older, or who
+        are in ``stale`` (:func:`agent.sdmpc.obstacle_positions`), linearised at its own last
+        plan shifted to this step."""
         f, i = self.frame, self.index
         x0 = np.concatenate([f.positions[i], f.velocities[i]])
         assumed = assumed_positions(i, f.k, self.plans, f.positions, self.horizon)
-        res = self.controller.step(x0, self.u_prev, assumed, self.reference, self.disturbance)
+        obstacles = guess = None
+        if self.controller.separation is not None:
+            obstacles = obstacle_positions(i, f.k, self.plans, f.positions, self.horizon, stale)
+            if self.plan is not None and 0 < f.k - self.plan.k <= self.horizon:
+                guess = shift_states(self.plan.states, f.k - self.plan.k)[:, 0:2]
+            else:  # no plan of our own (a fresh start): where we stand
+                guess = np.repeat(f.positions[i][None], self.horizon + 1, axis=0)
+        res = self.controller.step(x0, self.u_prev, assumed, self.reference, self.disturbance,
+                                   obstacles, guess)
         self.plan = Plan(i, f.k, res.states, res.inputs)
         return self.plan, SolveStats(res.status, res.fallback, res.iterations, res.solve_time_us)
 
@@ -105,9 +118,11 @@ class IdmpcAgent:
         self.controller = IdmpcController(index, fleet, model)
         self.k = 0
 
-    def begin_step(self, frame: PoseFrame, reference: Reference) -> None:
+    def begin_step(self, frame: PoseFrame, reference: Reference, stale: frozenset[int] = frozenset()) -> None:
+        """Start step k; with ``controller.separation`` on, the robot keeps apart from the others'
+        iterates, and from where those stand that sent none since step k-1 or are in ``stale``."""
         self.k = frame.k
-        self.controller.begin_step(frame.k, frame.positions, reference)
+        self.controller.begin_step(frame.k, frame.positions, reference, stale, frame.velocities)
 
     def solve_round(self) -> tuple[Iterate, SolveStats]:
         r = self.controller.solve_round()
@@ -133,6 +148,7 @@ class CentralAgent:
     def __init__(self, fleet: FleetConfig, model: FormationModel | None = None) -> None:
         self.controller = CentralController(fleet, model)
         self._positions: np.ndarray | None = None
+        self.separate = fleet.controller.separation.enabled
 
     def predicted_positions(self) -> np.ndarray | None:
         if self._positions is None:
@@ -142,7 +158,7 @@ class CentralAgent:
 
     def step(self, frame: PoseFrame, reference: Reference) -> tuple[list[Command], SolveStats]:
         self._positions = np.array(frame.positions)
-        r = self.controller.step(frame.positions, reference)
+        r = self.controller.step(frame.positions, reference, self.separate, frame.velocities)
         cmds = [
             Command(i, frame.k, CommandMode.VELOCITY, np.zeros(2), r.velocities[i])
             for i in range(r.velocities.shape[0])

@@ -12,6 +12,9 @@ is returned as data; after a failed solve the next call runs ``setup`` again.
 :class:`AxisQP` is a robot's local problem whose variables and constraints come per axis
 (SDMPC, IDMPC): when no matrix couples the x and the y half — diagonal weights, box limits —
 it is two independent problems of half the size, each on its own dense solver; otherwise one.
+:class:`SlackRowsQP` is a QP plus rows that change at every solve, each group softened by one
+slack with an exact L1 penalty: the separation constraints (agent/separation.py), which couple
+the axes, so that while they are active the problem is solved whole.
 """
 
 from __future__ import annotations
@@ -242,6 +245,8 @@ class AxisQP:
         self._vectors = tuple({"c": self.c[v], "b": self.b[e], "h_l": self.h_l[i], "h_u": self.h_u[i]}
                               for v, e, i in self._parts)
         self._solvers: list[piqp.DenseSolver | None] = [None] * len(self._parts)
+        self._separated: dict[int, SlackRowsQP] = {}  # by number of slack groups
+        self.slack: np.ndarray | None = None  # the slacks of the last separated solve
 
     def _setup(self, part: int) -> piqp.DenseSolver:
         v, e, i = self._parts[part]
@@ -283,6 +288,28 @@ class AxisQP:
             self._solvers = [None] * len(self._parts)
         return QPResult(False, failed, None, iterations, time_us)
 
+    def solve_separated(self, g_rows: np.ndarray, h_rows: np.ndarray, groups: int, weight: float,
+                        box: float | None = None, max_iter: int | None = None) -> QPResult:
+        """Solve with the current c, b, h_l, h_u plus the rows ``g_rows`` z + s_j >= ``h_rows``
+        ((groups rows_per_group, n), group-major), one slack s_j >= 0 per group at cost
+        ``weight`` s_j: the whole problem on one dense solver (the rows couple the axes). The
+        per-axis solvers are not touched. ``box``: |z|_inf <= box in this problem as well as
+        x_l <= z <= x_u (None: only those); ``max_iter``: PIQP's limit for it (None: the
+        settings'). A solver per number of groups, built on first use
+        (its fixed matrices once). ``z`` of the result is the (n,) decision vector; the slacks
+        of the last solve are :attr:`slack`."""
+        qp = self._separated.get(groups)
+        if qp is None or qp.weight != weight or qp.box != box:
+            x_l, x_u = (self.x_l, self.x_u) if box is None else \
+                (np.maximum(self.x_l, -box), np.minimum(self.x_u, box))
+            qp = self._separated[groups] = SlackRowsQP(
+                self.p, self.a, self.g, self.settings, x_l, x_u, rows=g_rows.shape[0],
+                groups=groups, weight=weight, max_iter=max_iter)
+            qp.box = box
+        res = qp.solve(self.c, self.bounds, g_rows, h_rows)
+        self.slack = qp.slack
+        return res
+
     @property
     def parts(self) -> tuple[tuple[piqp.DenseSolver | None, dict[str, np.ndarray]], ...]:
         """Per part, its PIQP solver (None before the first solve) and the views it is updated
@@ -307,6 +334,109 @@ class AxisQP:
         if any(s is None for s in self._solvers):
             raise RuntimeError("no successful solve to read the solution from")
         return np.concatenate([np.array(s.result.x) for s in self._solvers])
+
+
+class SlackRowsQP:
+    """A QP with fixed P, A, G plus r rows that change at every solve, softened group by group.
+
+        minimise   1/2 z' P z + c' z + ρ 1' s
+        subject to A z = b,  h_l <= G z <= h_u,  x_l <= z <= x_u,
+                   G_r z + E s >= h_r,  s >= 0
+
+    with s (m,) one slack per group of r/m consecutive rows (E = I_m ⊗ 1): an exact L1 penalty
+    on the groups' violations (agent/separation.py, (S2)). The variables [z; s], P, A, E, the
+    fixed rows of G and the bounds are laid out once here; a solve writes c, b, h_l, h_u, G_r
+    and h_r into them and updates PIQP's dense solver (G included: same dimensions). Set up on
+    the first solve and again after a failure, keywords always, status as data (as DenseQP).
+
+    Parameters
+    ----------
+    p, a, g : (n, n), (m_eq, n), (m_in, n) arrays
+        The fixed problem.
+    settings : SolverConfig
+        Tolerances and iteration limit.
+    x_l, x_u : (n,) arrays
+        Box bounds of z.
+    rows, groups : int
+        r and m: rows r = m x rows per group.
+    weight : float
+        ρ [cost per unit of slack].
+    max_iter : int, optional
+        PIQP's iteration limit for this problem (default: the settings').
+    """
+
+    def __init__(self, p: np.ndarray, a: np.ndarray, g: np.ndarray, settings: SolverConfig,
+                 x_l: np.ndarray, x_u: np.ndarray, *, rows: int, groups: int, weight: float,
+                 max_iter: int | None = None) -> None:
+        n, m_eq, m_in = p.shape[0], a.shape[0], g.shape[0]
+        if groups < 1 or rows < groups or rows % groups:
+            raise ValueError(f"rows ({rows}) must be a positive multiple of groups ({groups})")
+        self.n, self.rows, self.groups, self.weight, self.settings = n, rows, groups, weight, settings
+        nz = n + groups
+        self.p = np.zeros((nz, nz))
+        self.p[:n, :n] = p
+        self.a = np.zeros((m_eq, nz))
+        self.a[:, :n] = a
+        self.g = np.zeros((m_in + rows, nz))
+        self.g[:m_in, :n] = g
+        self.g[m_in:, n:] = np.kron(np.eye(groups), np.ones((rows // groups, 1)))
+        self._g_rows = self.g[m_in:, :n]  # written at every solve
+        self.c = np.concatenate([np.zeros(n), np.full(groups, float(weight))])
+        self.b = np.zeros(m_eq)
+        self.h_l = np.full(m_in + rows, -np.inf)
+        self.h_u = np.full(m_in + rows, np.inf)
+        self.x_l = np.concatenate([x_l, np.zeros(groups)])
+        self.x_u = np.concatenate([x_u, np.full(groups, np.inf)])
+        self._m_eq, self._m_in = m_eq, m_in
+        self._solver: piqp.DenseSolver | None = None
+        self.slack: np.ndarray | None = None
+        self.box: float | None = None  # the caller's note of the box it built this with
+        # The slacks' bounds carry multipliers near the weight (1e4) while inactive: the
+        # interior point needs more iterations to close the gap (measured: 100-200 in a
+        # four-robot swap, against 12-20 for the problem without the rows).
+        self.max_iter = max_iter if max_iter is not None else settings.max_iter
+
+    def solve(self, c: np.ndarray, bounds: np.ndarray, g_rows: np.ndarray, h_rows: np.ndarray) -> QPResult:
+        """c (n,); bounds = [b; h_l; h_u] of the fixed problem (m_eq + 2 m_in,); g_rows (r, n);
+        h_rows (r,). ``z`` of the result is (n,); the slacks go to :attr:`slack`."""
+        n, m_eq, m_in = self.n, self._m_eq, self._m_in
+        if g_rows.shape != (self.rows, n) or h_rows.shape != (self.rows,) or c.shape != (n,) \
+                or bounds.shape != (m_eq + 2 * m_in,):
+            raise ValueError(f"separated QP: expected c ({n},), bounds ({m_eq + 2 * m_in},), g_rows "
+                             f"({self.rows}, {n}), h_rows ({self.rows},); got {c.shape}, {bounds.shape}, "
+                             f"{g_rows.shape}, {h_rows.shape}")
+        self.c[:n] = c
+        self.b[:] = bounds[:m_eq]
+        self.h_l[:m_in] = bounds[m_eq:m_eq + m_in]
+        self.h_u[:m_in] = bounds[m_eq + m_in:]
+        self.h_l[m_in:] = h_rows
+        self._g_rows[:] = g_rows
+        solver = self._solver
+        if solver is None:
+            solver = self._solver = piqp.DenseSolver()
+            st, cfg = solver.settings, self.settings
+            st.eps_abs, st.eps_rel = cfg.eps_abs, cfg.eps_rel
+            st.eps_duality_gap_abs, st.eps_duality_gap_rel = cfg.eps_gap_abs, cfg.eps_gap_rel
+            st.max_iter, st.compute_timings, st.verbose = self.max_iter, True, False
+            st.preconditioner_iter = cfg.preconditioner_iter
+            solver.setup(P=self.p, c=self.c, A=self.a, b=self.b, G=self.g, h_l=self.h_l, h_u=self.h_u,
+                         x_l=self.x_l, x_u=self.x_u)
+        else:
+            solver.update(c=self.c, b=self.b, G=self.g, h_l=self.h_l, h_u=self.h_u)
+        status = solver.solve()
+        result = solver.result
+        info = result.info
+        time_us = 1e6 * (info.update_time + info.solve_time)
+        if status == piqp.PIQP_SOLVED:
+            x = np.array(result.x)
+            if math.isfinite(x @ x):
+                self.slack = x[n:]
+                return QPResult(True, "PIQP_SOLVED", x[:n], int(info.iter), time_us)
+            failed = "NOT_FINITE"
+        else:
+            failed = status.name
+        self._solver, self.slack = None, None  # PIQP's state after a failure is not trusted: set up again
+        return QPResult(False, failed, None, int(info.iter), time_us)
 
 
 def _couples(m: np.ndarray, rows: int, cols: int) -> bool:

@@ -18,7 +18,7 @@ differences, |u| <= u_max simple bounds. The robot model (1) is the same on both
 decoupled, and every limit of (8) is per axis (inf-norms), so with diagonal Q_c, Q_f, R no
 matrix links u_x and u_y and the problem is two independent problems of H inputs each
 (:class:`agent.qp.AxisQP` checks this and otherwise solves the whole; nothing else in (8)
-couples the axes: no collision or friction constraint is part of the local QP). P, the
+couples the axes: no friction constraint is part of the local QP). P, the
 constraint matrices and the maps from the step's data to c and the bounds are built once in
 :meth:`SdmpcController.__init__`; a step is five small matrix products and the solves.
 Measured against the sparse form (the states as variables, PIQP's sparse solver, both axes in
@@ -33,6 +33,15 @@ target u_s = -d, the force that cancels d at rest. Both are affine in d: the pre
 Γ_k (1 ⊗ d), c gains the matching terms and 2 R d per input, the velocity bounds and v(t+H) = 0
 move by the predicted drift; P, the constraint matrices and |u| <= u_max, |v| <= v_max are
 unchanged (hard). With d = 0 this is (7)-(8) exactly.
+
+Separation (``controller.separation``, not in the paper): while a neighbour's assumed positions
+come within the activation distance of the robot's own previous plan, (8) gains the keep-out
+half-planes (S1)-(S2) of :mod:`agent.separation` against it, n_ij(t)' (r_i(t) - r^_j(t)) + s_j
+>= d_min for t = 1..H, with r_i(t) = Ex[t] e + Gam[t] U affine in U as above and an exact L1
+penalty on s_j. They couple u_x and u_y, so such a step is solved whole
+(:meth:`agent.qp.AxisQP.solve_separated`); a step without a neighbour that close takes the
+per-axis path unchanged. The neighbours' positions for it are passed separately from the
+cost's (:func:`obstacle_positions`: a stale plan's robot is kept apart from where it stands).
 """
 
 from __future__ import annotations
@@ -43,6 +52,7 @@ import numpy as np
 
 from agent.qp import AxisQP
 from agent.reference import Reference
+from agent.separation import Separation, held
 from contract.config.fleet import FleetConfig
 from contract.messages import Plan
 from contract.model import RobotModel
@@ -61,6 +71,8 @@ class SdmpcResult(NamedTuple):
     fallback: bool
     iterations: int
     solve_time_us: float
+    neighbours: tuple[int, ...] = ()  # kept apart by (S2) in this solve (agent/separation.py)
+    slack_m: float = 0.0  # the largest slack of (S2) [m]: 0 when d_min could be kept
 
 
 def shift_states(states: np.ndarray, steps: int = 1) -> np.ndarray:
@@ -103,6 +115,25 @@ def assumed_positions(
         out[j] = shift_states(plan.states, k - plan.k)[:, 0:2]
     if out.shape != (n, horizon + 1, 2):
         raise ValueError(f"assumed positions: expected ({n}, {horizon + 1}, 2), got {out.shape}")
+    return out
+
+
+def obstacle_positions(
+    index: int, k: int, plans: dict[int, Plan], positions_now: np.ndarray, horizon: int,
+    stale: frozenset[int] | set[int] = frozenset(),
+) -> np.ndarray:
+    """Positions (N, H+1, 2) robot ``index`` keeps apart from (agent/separation.py).
+
+    As :func:`assumed_positions` for a plan of this step or of the step before (Algorithm 1's
+    predecessors and successors); a robot whose newest plan is older, or that is in ``stale``
+    (e.g. silent), or that has none, is held at its measured position: a stale plan says
+    where a robot would have gone, not where a stalled one stands.
+    """
+    out = held(positions_now, horizon)
+    for j, plan in plans.items():
+        if j == index or plan is None or j in stale or not 0 <= k - plan.k <= 1:
+            continue
+        out[j] = shift_states(plan.states, k - plan.k)[:, 0:2]
     return out
 
 
@@ -206,6 +237,9 @@ class SdmpcController:
         self._state_map = np.concatenate([ex, gam], axis=2).reshape(4 * (h + 1), 6 + 2 * h)
         self._eu = np.zeros(6 + 2 * h)
         self._prev: SdmpcResult | None = None
+        # Separation (S1)-(S2): positions r_i(t) = Ex[t] e + Gam[t] U, t = 1..H.
+        self.separation = Separation(index, fleet, gam[1:, 0:2]) if ctrl.separation.enabled else None
+        self._free_map = np.ascontiguousarray(ex[1:, 0:2])  # (H, 2, 6) on e = [x0; d]
 
     def _linear_term_matrices(self, h: int, c_from_g: np.ndarray) -> tuple[np.ndarray, ...]:
         """c's maps (2H, 2(H+1)) from S, r_rc and O (flattened (H+1, 2)), through g.
@@ -227,13 +261,18 @@ class SdmpcController:
     # -- the step ---------------------------------------------------------------------------
     def step(
         self, x0: np.ndarray, u_prev: np.ndarray, assumed: np.ndarray, reference: Reference,
-        disturbance: np.ndarray | None = None,
+        disturbance: np.ndarray | None = None, obstacles: np.ndarray | None = None,
+        guess: np.ndarray | None = None,
     ) -> SdmpcResult:
         """Solve (8) from state x0 = [q; q'] (4,) with last applied force u_prev (2,).
 
         ``assumed`` (N, H+1, 2) are the neighbours' assumed positions (row ``index`` unused),
         e.g. from :func:`assumed_positions`. ``disturbance`` (2,) [N] is the estimated
-        unmodelled force d of the offset-free option (None: the paper's problem, d = 0). Never
+        unmodelled force d of the offset-free option (None: the paper's problem, d = 0).
+        ``obstacles`` (N, H+1, 2): the positions to keep apart from with the separation
+        constraint (:func:`obstacle_positions`; None: none, the paper's (8)), linearised at
+        ``guess`` (H+1, 2), the robot's own previous plan's positions shifted to this step
+        (None: the last plan this controller made, shifted by one step, or x0 held). Never
         raises on a failed solve: it returns the shifted previous plan with ``fallback=True``.
         """
         x0 = np.asarray(x0, dtype=float)
@@ -262,19 +301,47 @@ class SdmpcController:
         np.concatenate((x0, self._no_force if d is None else d, u_prev), out=tail[:8])
         np.matmul(self._c_map, self._data, out=qp.c)
         np.matmul(self._bounds_map, tail, out=qp.bounds)
-        res = qp.solve()
+        sep = self.separation if obstacles is not None else None
+        rows = None
+        if sep is not None:
+            guess = self._guess(x0, guess)
+            free = self._free_map @ tail[:6]
+            rows = sep.rows(guess, obstacles, free)
+        eu = self._eu
+        eu[:6] = tail[:6]
+        if rows is None:  # the per-axis path: no neighbour within the activation distance
+            res = qp.solve()
+            if res.ok and sep is not None:  # does the plan it found come close to a neighbour?
+                eu[6:] = res.z
+                rows = sep.rows(guess, obstacles, free, (self._state_map @ eu).reshape(-1, 4)[:, 0:2])
+        near, slack = (), 0.0
+        if rows is not None:
+            res = qp.solve_separated(rows.g, rows.h, rows.neighbours.size, sep.slack_weight,
+                                     max_iter=sep.max_iter)
+            near = tuple(int(j) for j in rows.neighbours)
+            slack = float(qp.slack.max()) if res.ok else 0.0
         if res.ok:
             u = res.z.reshape(2, self.horizon).T.copy()  # axis-major U -> (H, 2)
-            eu = self._eu
-            eu[:6] = self._tail[:6]
             eu[6:] = res.z
             states = (self._state_map @ eu).reshape(self.horizon + 1, 4)
         else:
             u = shift_inputs(self._prev.inputs) if self._prev is not None else np.zeros((self.horizon, 2))
             states = self.simulate(x0, u, d)
-        out = SdmpcResult(u, states, res.status, not res.ok, res.iterations, res.solve_time_us)
+        out = SdmpcResult(u, states, res.status, not res.ok, res.iterations, res.solve_time_us, near, slack)
         self._prev = out
         return out
+
+    def _guess(self, x0: np.ndarray, guess: np.ndarray | None) -> np.ndarray:
+        """The linearisation point of (S1), (H+1, 2): ``guess``, else the last plan shifted by one
+        step, else x0's position held; row 0 is the measured position."""
+        if guess is None:
+            guess = shift_states(self._prev.states)[:, 0:2] if self._prev is not None else \
+                np.repeat(x0[None, 0:2], self.horizon + 1, axis=0)
+        elif guess.shape != (self.horizon + 1, 2):
+            raise ValueError(f"guess: expected shape ({self.horizon + 1}, 2), got {guess.shape}")
+        guess = np.array(guess, dtype=float)
+        guess[0] = x0[0:2]
+        return guess
 
     def simulate(
         self, x0: np.ndarray, inputs: np.ndarray, disturbance: np.ndarray | None = None

@@ -134,6 +134,79 @@ def bench_solve(n_robots: int = 5, horizons: tuple[int, ...] = (10, 20, 30), sam
     return out
 
 
+def bench_separation(n_robots: int = 5, horizon: int = 20, samples: int = 300, seed: int = 0) -> dict:
+    """The separation constraint's cost, side by side in one run (agent/separation.py).
+
+    Per sample one random situation, solved in turn (the order rotating) three ways by the same
+    controllers: *off* — the paper's problem (no neighbour positions given: the path of every
+    run before the constraint); *inactive* — the constraint on, every neighbour beyond the
+    activation distance (the per-axis path after the activation check); *active* — the
+    constraint on and robot 1 within 0.1-0.6 m of robot 0's rim, closing in (the whole
+    problem with its half-planes and one slack). Wall time of the controller call [µs]; for
+    IDMPC one round of robot 0."""
+    fleet = fleet_for(n_robots, horizon)
+    h, n = horizon, n_robots
+    rng = np.random.default_rng(seed)
+    sd = SdmpcController(0, fleet)
+    model = FormationModel(fleet)
+    idm = [IdmpcController(i, fleet, model) for i in range(n)]
+    modes = ("off", "inactive", "active")
+    times = {(scheme, m): [] for scheme in ("sdmpc", "idmpc") for m in modes}
+    counts = {(scheme, m): 0 for scheme in ("sdmpc", "idmpc") for m in modes}
+    d = fleet.robot.diameter_m
+    for s in range(samples + 20):
+        own = rng.uniform(3.0, 5.0, 2)
+        ring = own + 2.0 * np.array([[np.cos(a), np.sin(a)] for a in rng.uniform(0, 2 * np.pi, n)])
+        away = rng.normal(size=2)
+        away /= np.linalg.norm(away)
+        near = own + away * (d + rng.uniform(0.1, 0.6))
+        ref = Reference.constant(own + rng.uniform(-1.0, 1.0, 2), fleet.offsets_m, h)
+        x0 = np.concatenate([own, rng.uniform(-0.3, 0.3, 2)])
+        u_prev = rng.uniform(-2.0, 2.0, 2)
+        for m in np.roll(modes, s % 3):
+            positions = ring.copy()
+            positions[0] = own
+            if m == "active":
+                positions[1] = near
+            held = np.repeat(positions[:, None, :], h + 1, axis=1)
+            if m == "active":
+                held[1] -= np.arange(h + 1)[:, None] * fleet.controller.ts_s * 0.3 * away
+            t0 = time.perf_counter()
+            res = sd.step(x0, u_prev, held, ref, obstacles=None if m == "off" else held, guess=held[0])
+            dt = (time.perf_counter() - t0) * 1e6
+            if s >= 20:
+                times["sdmpc", m].append(dt)
+                counts["sdmpc", m] += bool(res.neighbours)
+            for c in idm:
+                c.reset(np.zeros((n, 2)))
+                c._heard = dict.fromkeys(range(n), s)
+                c.begin_step(s + 1, positions, ref, stale=None if m == "off" else ())
+            if m == "active":
+                idm[0].u[1, :, :] = 0.0
+                idm[0].v_prev[1] = -0.3 * away
+            t0 = time.perf_counter()
+            r = idm[0].solve_round()
+            dt = (time.perf_counter() - t0) * 1e6
+            if s >= 20:
+                times["idmpc", m].append(dt)
+                counts["idmpc", m] += bool(r.neighbours)
+    rows = []
+    for (scheme, m), t in times.items():
+        rows.append({"scheme": scheme, "mode": m, "samples": len(t), "constrained": counts[scheme, m],
+                     **{f"wall_{k}_us": v for k, v in _stats(t).items()}})
+    return {"robots": n, "horizon": h, "machine": machine(), "results": rows}
+
+
+def format_separation(result: dict) -> str:
+    lines = [f"N = {result['robots']}, H = {result['horizon']}; µs",
+             "| scheme | mode | samples constrained | wall median | wall p99 |",
+             "| --- | --- | --- | --- | --- |"]
+    for r in result["results"]:
+        lines.append(f"| {r['scheme']} | {r['mode']} | {r['constrained']} / {r['samples']} | "
+                     f"{r['wall_median_us']:.0f} | {r['wall_p99_us']:.0f} |")
+    return "\n".join(lines)
+
+
 def machine() -> dict:
     import os
 

@@ -146,6 +146,39 @@ class OffsetFreeConfig:
 
 
 @dataclass(frozen=True)
+class SeparationConfig:
+    """Robot-robot separation in the local problems (not in the paper's (8) and (24): its
+    formation offsets keep the robots apart only in formation; issue 14).
+
+    For every other robot j whose predicted positions come within ``activation_m`` of robot i's
+    over the horizon, a keep-out half-plane per step, n_ij(t)' (p_i(t) - p_j(t)) >= d_min with
+    d_min = robot.diameter_m + ``margin_m`` (agent/separation.py). Off: the paper's problems.
+    """
+
+    enabled: bool = True
+    # [m] rim-to-rim clearance the plans keep: the camera's ~3 mm, the velocity loop's lag behind
+    # IDMPC's planned velocities (a few cm while braking) and the half-planes' linearisation
+    margin_m: float = 0.05
+    # [m] centre distance (predicted, anywhere on the horizon) below which a neighbour is
+    # constrained: above d_min by more than a plan changes in one step; below every built-in
+    # formation's closest pair (0.94 m, five_plate), so formations at full scale never pay for it
+    activation_m: float = 0.8
+    # [rad] each half-plane's normal turned counter-clockwise: both robots of a head-on pair give
+    # way to their right (a symmetric swap would otherwise stand face to face)
+    turn_rad: float = 0.1
+    # [m/s] γ: d_min grows by this per second of look-ahead, d_min + γ t T_s: room for the others'
+    # plans to change before the robots get there (0.05: +0.2 m at the 4 s horizon)
+    tighten_m_s: float = 0.05
+    # [1/m] rho of the exact L1 penalty on the violation (one slack per neighbour): above any
+    # multiplier of the hard constraint, so the soft problem has the hard one's solution when
+    # that is feasible, and stays feasible when it is not (robots already closer than d_min)
+    slack_weight: float = 1.0e4
+    # PIQP's iteration limit for a problem with half-planes: the slacks' bounds carry multipliers
+    # near slack_weight, and closing the duality gap takes 100-200 iterations in a four-robot swap
+    max_iter: int = 400
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
     ts_s: float = 0.2  # the paper's hardware sampling time (Section 4.3)
     horizon: int = 20  # H: 4 s look-ahead at 0.2 s, enough to stop from v_max
@@ -155,6 +188,7 @@ class ControllerConfig:
     pi: VelocityPiConfig = field(default_factory=VelocityPiConfig)
     solver: SolverConfig = field(default_factory=SolverConfig)
     offset_free: OffsetFreeConfig = field(default_factory=OffsetFreeConfig)
+    separation: SeparationConfig = field(default_factory=SeparationConfig)
 
 
 @dataclass(frozen=True)
@@ -190,6 +224,16 @@ class FleetConfig:
     def offsets_m(self) -> np.ndarray:
         """(N, 2) nominal formation offsets r_i^Δ."""
         return np.array([r.offset_m for r in self.robots])
+
+    @property
+    def separation_m(self) -> float:
+        """d_min [m]: the centre distance the plans keep between two robots (diameter + margin)."""
+        return self.robot.diameter_m + self.controller.separation.margin_m
+
+    def with_separation(self, on: bool) -> FleetConfig:
+        """A copy with ``controller.separation.enabled`` set (comparisons with the paper's problems)."""
+        ctrl = self.controller
+        return replace(self, controller=replace(ctrl, separation=replace(ctrl.separation, enabled=on)))
 
     def index(self, robot_id: str) -> int:
         try:
@@ -298,6 +342,11 @@ def parse_fleet(section: Section) -> FleetConfig:
     else:
         robots = _parse_robots(section)
     controller = _parse_controller(section.section("controller", {}), robots)
+    sep = controller.separation
+    if sep.activation_m <= robot.diameter_m + sep.margin_m:
+        raise ConfigError(section.file, "controller.separation.activation_m",
+                          f"must be > robot.diameter_m + margin_m ({robot.diameter_m + sep.margin_m:g} m, "
+                          f"the separation itself), got {sep.activation_m:g}")
     of = controller.offset_free
     if of.force_max_n >= robot.u_max_n:
         raise ConfigError(section.file, "controller.offset_free.force_max_n",
@@ -475,8 +524,26 @@ def _parse_controller(s: Section, robots: tuple[RobotSpec, ...]) -> ControllerCo
     )
     so.done()
     offset_free = _parse_offset_free(s.section("offset_free", {}))
+    separation = _parse_separation(s.section("separation", {}))
     s.done()
-    return ControllerConfig(ts, horizon, scheme, sdmpc, idmpc, pi, solver, offset_free)
+    return ControllerConfig(ts, horizon, scheme, sdmpc, idmpc, pi, solver, offset_free, separation)
+
+
+def _parse_separation(s: Section) -> SeparationConfig:
+    d = SeparationConfig()
+    cfg = SeparationConfig(
+        enabled=s.boolean("enabled", d.enabled),
+        margin_m=s.number("margin_m", d.margin_m, ge=0.0, le=1.0),  # a clearance, not a formation
+        activation_m=s.number("activation_m", d.activation_m, gt=0.0, le=10.0),  # <= 2 v_max H T_s
+        turn_rad=s.number("turn_rad", d.turn_rad, ge=0.0, le=0.5),  # cos 0.5 = 0.88: d_min / 0.88 kept
+        tighten_m_s=s.number("tighten_m_s", d.tighten_m_s, ge=0.0, le=1.0),  # at most v_max-ish per second
+        # below ~1 the penalty is not exact for the built-in weights; above 1e8 the QP's scale
+        # (weights 0.01-50) is lost to the solver's absolute tolerances
+        slack_weight=s.number("slack_weight", d.slack_weight, ge=1.0, le=1.0e8),
+        max_iter=s.integer("max_iter", d.max_iter, ge=1, le=10_000),  # as solver.max_iter
+    )
+    s.done()
+    return cfg
 
 
 def _parse_offset_free(s: Section) -> OffsetFreeConfig:

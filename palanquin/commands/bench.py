@@ -24,6 +24,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--json", action="store_true", help="print JSON instead of a table")
     s.add_argument("--tolerances", action="store_true",
                    help="instead: accuracy and time of the local solves at PIQP tolerances 1e-9 ... 1e-5")
+    s.add_argument("--separation", action="store_true",
+                   help="instead: the robot-robot separation constraint off / inactive / active side by side")
     s.set_defaults(func=solve)
     m = what.add_parser("sim", help="the plate simulator alone: real-time factor")
     m.add_argument("--robots", type=ROBOTS, default=5)
@@ -57,6 +59,12 @@ def solve(args: argparse.Namespace) -> int:
 
     if args.tolerances:
         print(json.dumps(bench_tolerances(args.samples), indent=2))
+        return 0
+    if args.separation:
+        from benchmarks.bench_solve import bench_separation, format_separation
+
+        res = bench_separation(args.robots, (args.horizon or [20])[0], args.samples)
+        print(json.dumps(res, indent=2) if args.json else format_separation(res))
         return 0
     horizons = tuple(args.horizon or (10, 20, 30))
     if 2 * args.robots * max(horizons) > DENSE_QP_MAX:  # as controller.horizon in a fleet file

@@ -22,10 +22,11 @@ watches every robot's telemetry and commands and is also the hostile participant
    for ``network.neighbour_silence_s`` (its token stays for the 3 s link lease, and until this
    rule they drove on its stale plan for all of it: r1 and r2 came within 1-85 mm in 6 of 6
    runs, the robot-robot collision of 1 in 4 full-suite runs); it survives its lease expiry,
-   though it then sees the simulator's token gone, and rejoins. SDMPC still collided in 2 of 12
-   runs (marked xfail, non-strict): see docs/results.md, Faults.
+   though it then sees the simulator's token gone, and rejoins. That hold could still catch r1
+   and r2 on crossing paths (contact in 2 of 12 SDMPC runs) until the local problems kept the
+   robots apart (controller.separation, agent/separation.py): see docs/results.md, Faults.
 
-The run then ends normally: no collision, every rejected input counted by reason in
+The run then ends normally: no robot-robot contact, every rejected input counted by reason in
 summary.json, the goal reached, r3 ending with the simulator. What was measured, with the
 smallest robot-robot gap of each phase, is written to ``fault_matrix.json`` (the table in
 docs/results.md, section Faults, is from that file).
@@ -352,18 +353,10 @@ def _run_script(children: Children, tmp_path: Path, scheme: str) -> tuple[list[d
     return s.rows, summary
 
 
-# The known gap, kept apart from the fault handling so that it cannot hide a regression there:
-# the controllers have no collision avoidance between robots (nor has the paper's). r1 and r2
-# cross within 14 cm undisturbed, and a stall's hold can catch them crossing (contact while
-# braking, or on the restart from 2 cm apart): 2 of 12 SDMPC runs, 0 of 4 IDMPC runs with gaps
-# of 16-60 mm (2026-12-17). Every other assertion of the matrix is strict.
-ROBOT_CONTACT_GAP = ("robot-robot contact in the fault matrix: the controllers have no collision avoidance "
-                     "between robots (docs/results.md, Faults; issue 14 open)")
-
-
 @pytest.mark.parametrize("scheme", ["sdmpc", "idmpc"])
 def test_fault_matrix_over_real_processes(children: Children, tmp_path: Path, scheme: str) -> None:
     rows, summary = _run_script(children, tmp_path, scheme)
     write_rows(rows, tmp_path)
-    if summary["collisions"]["robot_robot"]:
-        pytest.xfail(f"{ROBOT_CONTACT_GAP}: {summary['collision_events']}")
+    # No contact between robots through all of it: the plans keep them d_min apart
+    # (controller.separation), also across the holds and restarts of the faults above.
+    assert summary["collisions"]["robot_robot"] == 0, (summary["collision_events"], rows)

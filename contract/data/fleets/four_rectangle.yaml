@@ -38,6 +38,14 @@ controller:
     force_max_n: 8.0       # [N] |d|_inf bound, < u_max: a wrong estimate still leaves force to stop
     velocity_walk_m_s: 0.02    # [m/s per T_s] IDMPC: random walk of the velocity loop's offset
     velocity_max_m_s: 0.2      # [m/s] IDMPC: |δ|_inf bound, < v_max
+  separation:              # robot-robot keep-out half-planes in the local QPs (not in the paper; docs/results.md, Faults)
+    enabled: true          # false: the paper's (8) and (24) exactly
+    margin_m: 0.05         # [m] rim gap kept: d_min = diameter + margin = 0.42 m (camera error, velocity-loop lag)
+    activation_m: 0.8      # [m] predicted centre distance that brings a neighbour in: below every formation's closest pair
+    turn_rad: 0.1          # [rad] half-plane normals turned: a head-on pair gives way to its right (no face-off)
+    tighten_m_s: 0.05      # [m/s] d_min + 0.05 m per second ahead: room for the others' plans to change
+    slack_weight: 10000.0  # [1/m] exact L1 penalty: above the hard constraint's multipliers, feasible when it is not
+    max_iter: 400          # PIQP iterations with half-planes: the slacks' multipliers (~1e4) slow the gap's closing
 network:
   step_window: 10          # [steps] neighbours' plans, iterates, references within 2 s of our k
   neighbour_silence_s: 1.0 # [s] no command from a present robot's agent this long: hold (> T_s)
