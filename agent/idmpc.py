@@ -46,7 +46,7 @@ from agent.disturbance import VelocityOffsetObserver
 from agent.formation_model import FormationModel, shift_sequence
 from agent.qp import AxisQP, DenseQP, SlackRowsQP
 from agent.reference import Reference
-from agent.separation import Separation, half_plane_normals, turn_matrix
+from agent.separation import Separation, SeparationRows, half_plane_normals, turn_matrix
 from contract.config.fleet import FleetConfig
 from contract.messages import Iterate
 
@@ -166,6 +166,7 @@ class IdmpcController:
         # it a binding half-plane stops a plan at once, and the velocity loop overshoots by the
         # braking distance (measured: 0.3-0.4 m at 0.45 m/s in a four-robot swap).
         self.du_max = 0.5 * fleet.robot.u_max_n / fleet.robot.mass_kg * self.ts_s
+        self._brake_a = 0.5 * fleet.robot.u_max_n / fleet.robot.mass_kg  # [m/s^2] (S3)
         self._heard: dict[int, int] = {}  # the newest step of an iterate received, by robot
         self._held: set[int] | None = None  # this step's neighbours held at their measured position
 
@@ -283,7 +284,29 @@ class IdmpcController:
         plan = None
         if z is not None:
             plan = np.vstack([self._positions[i][None], free + self.separation.position_map @ z])
-        return self.separation.rows(pred[i], pred, free, plan)
+        rows = self.separation.rows(pred[i], pred, free, plan)
+        return None if rows is None else self._brake_safe(rows)
+
+    def _brake_safe(self, rows):
+        """Add to each active neighbour's rows one on the velocity commanded now (S3): its
+        component towards the neighbour at most what braking at a = u_max / (2M) stops within
+        half the room left, -n0' ū_i(t) <= sqrt(a (d0 - d_min)), n0 and d0 from the measured
+        positions. A hold (a stalled neighbour, the operator) stops the MPC and brakes every
+        robot straight along its path: the half-planes' later swerve never comes, and two
+        robots on crossing courses met while braking (fault matrix, the stall); with (S3) each
+        robot alone can brake before d_min whatever the other does along the line."""
+        i, h = self.index, self.horizon
+        m = rows.neighbours.size
+        diff = self._positions[i][None] - self._positions[rows.neighbours]  # (m, 2)
+        d0 = np.linalg.norm(diff, axis=1)
+        n0 = diff / np.maximum(d0, 1e-9)[:, None]
+        allowed = np.sqrt(self._brake_a * np.maximum(d0 - self.separation.d_min_m, 0.0))
+        extra = np.zeros((m, 1, rows.g.shape[1]))
+        extra[:, 0, 0], extra[:, 0, h] = n0[:, 0], n0[:, 1]  # Δū_i(t) in axis-major order: x at 0, y at H
+        rhs = -allowed - n0 @ self.v_prev[i]  # n0' Δū(t) >= -allowed - n0' ū(t-1)
+        g = np.concatenate([rows.g.reshape(m, h, -1), extra], axis=1).reshape(m * (h + 1), -1)
+        hh = np.concatenate([rows.h.reshape(m, h), rhs[:, None]], axis=1).reshape(-1)
+        return SeparationRows(g, hh, rows.neighbours)
 
     def velocity_command(self) -> np.ndarray:
         """ū_i(t) = ū_i(t-1) + Δū_i(t): the velocity to apply this step (2,) [m/s]."""
@@ -337,7 +360,8 @@ class CentralController:
         self._pos_map = position_map(self.horizon, self.ts_s, lag)  # (H, 2, 2H) per robot, time-major
         self._w_v, self._w_c, self._w_d = lagged_position_maps(self.horizon, self.ts_s, lag)
         self._d_t = fleet.separation_m + sep.tighten_m_s * self.ts_s * np.arange(1, self.horizon + 1)
-        self.du_max = 0.5 * fleet.robot.u_max_n / fleet.robot.mass_kg * self.ts_s  # as IdmpcController
+        self.du_max = 0.5 * fleet.robot.u_max_n / fleet.robot.mass_kg * self.ts_s
+        self._brake_a = 0.5 * fleet.robot.u_max_n / fleet.robot.mass_kg  # [m/s^2] (S3)  # as IdmpcController
         self._separated: dict[int, SlackRowsQP] = {}  # by number of close pairs
         self.pairs: tuple[tuple[int, int], ...] = ()  # kept apart in the last step
         self.slack_m = 0.0

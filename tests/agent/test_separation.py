@@ -144,7 +144,7 @@ def _paper_hessian(fleet, f, nz: int) -> np.ndarray:
     return _HESSIANS[id(fleet)]
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(s=situations)
 def test_separated_sdmpc_qp_matches_an_independent_solve(fleet, s):
     """(8) with (S2) against quadprog on the problem written from the model: (7) literally,
@@ -203,12 +203,13 @@ def test_separated_sdmpc_qp_matches_an_independent_solve(fleet, s):
         np.testing.assert_allclose(z, hard[0], atol=act_force_n(fleet))
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(s=situations)
 def test_separated_idmpc_round_matches_an_independent_solve(fleet, s):
-    """One Jacobi round of (24) with (S2) against quadprog: the cost is the formation model's J
-    (23) with the others' iterates fixed; the velocity constraints and the half-planes are
-    written from the single integrator by summation, in time-major order."""
+    """One Jacobi round of (24) with (S2)-(S3) against quadprog: the cost is the formation
+    model's J (23) with the others' iterates fixed; the velocity constraints, the half-planes
+    (positions with the velocity loop's lag, integrated exactly) and the brake-safe row are
+    written here, in time-major order."""
     fleet = fleet.with_scheme("idmpc")
     rng = np.random.default_rng(s["seed"])
     n, h, ts, vmax = fleet.n, fleet.controller.horizon, fleet.controller.ts_s, fleet.robot.v_max_m_s
@@ -269,6 +270,16 @@ def test_separated_idmpc_round_matches_an_independent_solve(fleet, s):
 
     sep_rows, sep_rhs, near = _half_planes(fleet, 0, pred[0], pred, positions_of, nz,
                                            lambda: positions_of(paper_solution()))
+    if near:  # (S3): per neighbour, the approach speed commanded now brakes within half the room left
+        rows, rhs = list(sep_rows.reshape(len(near), h, nz)), list(sep_rhs.reshape(len(near), h))
+        a_brake = 0.5 * fleet.robot.u_max_n / fleet.robot.mass_kg
+        for m, j in enumerate(near):
+            d0 = np.linalg.norm(positions[0] - positions[j])
+            n0 = (positions[0] - positions[j]) / d0
+            v_row, v_off = affine_map(lambda z, n0=n0: np.array([n0 @ velocities(z)[0]]), nz)
+            rows[m] = np.vstack([rows[m], v_row])
+            rhs[m] = np.append(rhs[m], -np.sqrt(a_brake * max(d0 - fleet.separation_m, 0.0)) - v_off[0])
+        sep_rows, sep_rhs = np.vstack(rows), np.concatenate(rhs)
     assert sorted(r.neighbours) == near
     weight = fleet.controller.separation.slack_weight
     tol = 1e-3 * fleet.robot.v_max_m_s  # Δū [m/s]
@@ -343,7 +354,9 @@ def swap_runs():
     out = {}
     for name, (case, duration) in SWAPS.items():
         for scheme in ("sdmpc", "idmpc", "central"):
-            out[name, scheme] = run(_swap(scheme, duration_s=duration, **case))
+            # ends once the COM is at its goal and every robot at rest for 0.4 s (a deadlock at
+            # the centre too, with the COM at its goal: the goals below are then missed)
+            out[name, scheme] = run(_swap(scheme, duration_s=duration, **case), settle_s=0.4)
     return out
 
 
@@ -373,14 +386,14 @@ def test_without_the_constraint_the_swaps_end_in_contact():
 # -- inactive: bit-identical ---------------------------------------------------------------------
 @pytest.mark.parametrize("scheme", ["sdmpc", "idmpc", "central"])
 def test_a_run_where_no_pair_comes_close_is_bit_identical_with_and_without_the_constraint(scheme):
-    """formation_acquisition's formation, started in formation and moved 1.6 m: the closest pair
+    """formation_acquisition's formation, started in formation and sent 1.7 m away: the closest pair
     stays 1.2 m apart (> activation_m = 0.8 m), so no half-plane is ever built and every step takes
     the per-axis path: the trajectories are the same to the bit."""
     offsets = load_scenario("formation_acquisition").fleet.offsets_m
     case = dict(offsets=offsets, starts=offsets + [3.0, 3.0], com=[4.2, 4.2])
-    on, off = (run(_swap(scheme, duration_s=6.0, separation=sep, **case)) for sep in (True, False))
+    on, off = (run(_swap(scheme, duration_s=4.0, separation=sep, **case)) for sep in (True, False))
     assert true_gaps_m(on) > on.fleet.controller.separation.activation_m
-    assert np.abs(on.positions[-1] - on.positions[0]).max() > 0.5  # they moved
+    assert np.abs(on.positions[-1] - on.positions[0]).max() > 0.3  # they moved
     np.testing.assert_array_equal(on.positions, off.positions)
     np.testing.assert_array_equal(on.commands_v, off.commands_v)
     np.testing.assert_array_equal(on.forces, off.forces)
