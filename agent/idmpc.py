@@ -161,6 +161,7 @@ class IdmpcController:
         self.separation = Separation(index, fleet, position_map(h, self.ts_s, lag)[:, :, am]) \
             if fleet.controller.separation.enabled else None
         self._velocities: np.ndarray | None = None  # the measured ones of this step (N, 2) [m/s]
+        self._round_prediction: tuple[np.ndarray, np.ndarray] | None = None
         # While kept apart, the plan must be one the robot can follow: its velocity changes at
         # most by what u_max accelerates it in a period (0.1 m/s at 10 N, 20 kg, 0.2 s). Without
         # it a binding half-plane stops a plan at once, and the velocity loop overshoots by the
@@ -235,6 +236,7 @@ class IdmpcController:
         # |ū_i(t+k)|_inf <= v_max, k = 0..H-2: -v_max - ū_i(t-1) <= cumsum Δū_i <= v_max - ū_i(t-1).
         self._vp1[0:2] = self.v_prev[i]
         np.matmul(self._bounds_map, self._vp1, out=qp.bounds)
+        self._round_prediction = None
         rows = None if self._held is None else self._separation_rows()
         if rows is None:  # the per-axis path: no neighbour within the activation distance
             res = qp.solve()
@@ -270,17 +272,19 @@ class IdmpcController:
         v0 = drift if self._velocities is None else self._velocities
         free = (self._positions[:, None, :] + self._w_v[None, :, None] * v0[:, None, :]
                 + self._w_c[None, :, None] * drift[:, None, :])
-        return free + np.einsum("tl,jlc->jtc", self._w_d, self.u), free
+        return free + self._w_d @ self.u, free  # (H+1, H) @ (N, H, 2)
 
     def _separation_rows(self, z: np.ndarray | None = None):
         """(S1)'s rows of this round, linearised at everyone's current iterate; neighbours in
         ``_held`` are held at their measured positions. ``z``: a solution found without the
         constraint (axis-major Δū_i), whose plan activates the neighbours it comes close to."""
         i = self.index
-        pred, free_all = self.lagged_positions()
-        for j in self._held:
-            pred[j] = self._positions[j]
-        free = free_all[i, 1:]  # (H, 2): the part of p_i(t) that does not depend on Δū_i
+        if z is None or self._round_prediction is None:  # once per round: the iterates change after it
+            pred, free_all = self.lagged_positions()
+            for j in self._held:
+                pred[j] = self._positions[j]
+            self._round_prediction = pred, free_all[i, 1:]
+        pred, free = self._round_prediction  # free (H, 2): the part of p_i(t) not depending on Δū_i
         plan = None
         if z is not None:
             plan = np.vstack([self._positions[i][None], free + self.separation.position_map @ z])

@@ -99,16 +99,23 @@ class Separation:
         self.horizon = self.position_map.shape[0]
         if self.position_map.ndim != 3 or self.position_map.shape[1] != 2:
             raise ValueError(f"position_map: expected shape (H, 2, n), got {self.position_map.shape}")
-        self._others = np.array([j for j in range(fleet.n) if j != index])
+        self._activation_sq = self.activation_m**2
         # d_min(t) = d_min + γ t T_s: more room the further ahead (see the module docstring)
         self._d_t = self.d_min_m + cfg.tighten_m_s * fleet.controller.ts_s * np.arange(1, self.horizon + 1)
 
     def active(self, guess: np.ndarray, others: np.ndarray) -> np.ndarray:
         """The neighbours (indices) whose positions ``others`` (N, H+1, 2) come within the
         activation distance of ``guess`` (H+1, 2) at some step t = 0..H."""
-        d = others[self._others] - guess[None]  # (N-1, H+1, 2)
-        close = np.einsum("jtc,jtc->jt", d, d).min(axis=1) < self.activation_m**2
-        return self._others[close]
+        return np.flatnonzero(self._close(guess, others))
+
+    def _close(self, traj: np.ndarray, others: np.ndarray) -> np.ndarray:
+        """(N,) bool: robot j's positions come within the activation distance of ``traj``
+        (this robot's own row False). Plain ufuncs: this runs at every step of every robot."""
+        d = others - traj
+        d *= d
+        close = (d[..., 0] + d[..., 1]).min(axis=1) < self._activation_sq
+        close[self.index] = False
+        return close
 
     def rows(self, guess: np.ndarray, others: np.ndarray, free: np.ndarray,
              plan: np.ndarray | None = None) -> SeparationRows | None:
@@ -124,11 +131,12 @@ class Separation:
         if guess.shape != (h + 1, 2) or others.shape != (self.n_robots, h + 1, 2) or free.shape != (h, 2):
             raise ValueError(f"separation: expected guess ({h + 1}, 2), others ({self.n_robots}, {h + 1}, "
                              f"2), free ({h}, 2); got {guess.shape}, {others.shape}, {free.shape}")
-        near = self.active(guess, others)
+        close = self._close(guess, others)
         if plan is not None:
-            near = np.union1d(near, self.active(plan, others))
-        if near.size == 0:
+            close |= self._close(plan, others)
+        if not close.any():
             return None
+        near = np.flatnonzero(close)
         p_j = others[near, 1:]  # (m, H, 2)
         normals = self.normals(guess, others, near)  # (m, H, 2)
         # n' (f + L z - p_j) >= d_min  <=>  (n' L) z >= d_min - n' (f - p_j)

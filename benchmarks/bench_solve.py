@@ -156,7 +156,7 @@ def bench_separation(n_robots: int = 5, horizon: int = 20, samples: int = 300, s
     d = fleet.robot.diameter_m
     for s in range(samples + 20):
         own = rng.uniform(3.0, 5.0, 2)
-        ring = own + 2.0 * np.array([[np.cos(a), np.sin(a)] for a in rng.uniform(0, 2 * np.pi, n)])
+        ring = own + 5.0 * np.array([[np.cos(a), np.sin(a)] for a in rng.uniform(0, 2 * np.pi, n)])
         away = rng.normal(size=2)
         away /= np.linalg.norm(away)
         near = own + away * (d + rng.uniform(0.1, 0.6))

@@ -357,9 +357,9 @@ def _run_script(children: Children, tmp_path: Path, scheme: str) -> tuple[list[d
 # there: the stall's hold can still catch r1 and r2 on crossing courses at speed. The hold stops
 # the MPC and every robot brakes straight along its path (up to 1.6 s from 0.5 m/s), so the
 # swerve the half-planes planned never comes; IDMPC's plans apply 1/N of each new plan per round,
-# and contact followed in 3 of 7 runs (2026-12-17, -163 to -23 mm; the brake-safe row (S3) of
-# agent/idmpc.py since: 2 mm and ... in ... runs). SDMPC, whose plans are the robot's own
-# dynamics, kept 78-87 mm in the same phase in every run: strict.
+# and contact followed in 3 of 6 runs (2026-12-17, -163 to -23 mm); with the brake-safe row (S3) of
+# agent/idmpc.py since, 2-144 mm in 6 runs, no contact, but 2 mm is no margin. SDMPC, whose plans
+# follow the robot's own dynamics, kept 78-421 mm in the same phase in 8 runs: strict.
 IDMPC_HOLD_CONTACT = ("IDMPC: a hold during a crossing at speed still ends in robot-robot contact in some "
                       "runs (docs/results.md, Faults)")
 
