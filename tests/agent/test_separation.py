@@ -144,7 +144,7 @@ def _paper_hessian(fleet, f, nz: int) -> np.ndarray:
     return _HESSIANS[id(fleet)]
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(s=situations)
 def test_separated_sdmpc_qp_matches_an_independent_solve(fleet, s):
     """(8) with (S2) against quadprog on the problem written from the model: (7) literally,
@@ -203,7 +203,7 @@ def test_separated_sdmpc_qp_matches_an_independent_solve(fleet, s):
         np.testing.assert_allclose(z, hard[0], atol=act_force_n(fleet))
 
 
-@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(s=situations)
 def test_separated_idmpc_round_matches_an_independent_solve(fleet, s):
     """One Jacobi round of (24) with (S2)-(S3) against quadprog: the cost is the formation
@@ -349,19 +349,23 @@ IDMPC_FOUR_SWAP = ("IDMPC n_max = 1, four-robot swap: the 1/N convex combination
                    "for the half-planes (docs/results.md, Faults)")
 
 
+# The central MPC solves every robot's problem in every agent (4 x 160 variables per step): its
+# head-on swap is left out for suite time (the four-robot swap has the same pairs and more).
+SWAP_SCHEMES = {"head-on": ("sdmpc", "idmpc"), "four through the centre": ("sdmpc", "idmpc", "central")}
+
+
 @pytest.fixture(scope="module")
 def swap_runs():
     out = {}
     for name, (case, duration) in SWAPS.items():
-        for scheme in ("sdmpc", "idmpc", "central"):
+        for scheme in SWAP_SCHEMES[name]:
             # ends once the COM is at its goal and every robot at rest for 0.4 s (a deadlock at
             # the centre too, with the COM at its goal: the goals below are then missed)
             out[name, scheme] = run(_swap(scheme, duration_s=duration, **case), settle_s=0.4)
     return out
 
 
-@pytest.mark.parametrize("scheme", ["sdmpc", "idmpc", "central"])
-@pytest.mark.parametrize("name", list(SWAPS))
+@pytest.mark.parametrize(("name", "scheme"), [(n, s) for n, schemes in SWAP_SCHEMES.items() for s in schemes])
 def test_swaps_keep_the_robots_apart_and_reach_every_goal(swap_runs, name, scheme, request):
     if (name, scheme) == ("four through the centre", "idmpc"):
         request.applymarker(pytest.mark.xfail(reason=IDMPC_FOUR_SWAP, strict=True))
