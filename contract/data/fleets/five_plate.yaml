@@ -40,7 +40,7 @@ controller:
     velocity_walk_m_s: 0.02    # [m/s per T_s] IDMPC: random walk of the velocity loop's offset
     velocity_max_m_s: 0.2      # [m/s] IDMPC: |δ|_inf bound, < v_max
   separation:              # robot-robot keep-out half-planes in the local QPs (not in the paper; docs/results.md, Faults)
-    enabled: true          # false: the paper's (8) and (24) exactly
+    enabled: false         # off here: with it IDMPC's navigation scenarios stop short of the goal (issue 14 open)
     margin_m: 0.05         # [m] rim gap kept: d_min = diameter + margin = 0.42 m (camera error, velocity-loop lag)
     activation_m: 0.8      # [m] predicted centre distance that brings a neighbour in: below every formation's closest pair
     turn_rad: 0.1          # [rad] half-plane normals turned: a head-on pair gives way to its right (no face-off)
