@@ -35,6 +35,11 @@ class ConfigError(ValueError):
         self.message = message
         super().__init__(f"{file}: {key}: {message}" if key else f"{file}: {message}")
 
+    def __reduce__(self) -> tuple:
+        # Picklable with its three fields (a process pool sends a worker's exception back; the
+        # default would call __init__ with the message alone and fail in the parent).
+        return (type(self), (self.file, self.key, self.message))
+
 
 # Limits of a configuration file. The built-in files are at most 3 kB, 5 levels deep and 700
 # nodes; these bounds are far above any real configuration and far below what hurts.

@@ -148,3 +148,16 @@ def test_issue_inputs_exit_2_with_file_key_and_reason(tmp_path, what, change, ar
     assert expected in text, text
     assert "Traceback" not in text
     assert not (tmp_path / "out").exists()  # nothing ran, nothing was written
+
+
+def test_a_config_error_raised_in_a_worker_process_reaches_the_parent_whole(tmp_path) -> None:
+    # A process pool (the scenario tests' background runs) pickles a worker's exception; a
+    # ConfigError that could not be rebuilt broke the whole pool instead of naming the bad key.
+    import pickle
+
+    from contract.config.loader import ConfigError
+
+    err = pickle.loads(pickle.dumps(ConfigError("fleet.yaml", "controller.separation", "unknown key")))
+    assert isinstance(err, ConfigError) and (err.file, err.key, err.message) == (
+        "fleet.yaml", "controller.separation", "unknown key")
+    assert str(err) == "fleet.yaml: controller.separation: unknown key"
