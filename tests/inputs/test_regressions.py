@@ -150,7 +150,7 @@ def test_issue_inputs_exit_2_with_file_key_and_reason(tmp_path, what, change, ar
     assert not (tmp_path / "out").exists()  # nothing ran, nothing was written
 
 
-def test_a_config_error_raised_in_a_worker_process_reaches_the_parent_whole(tmp_path) -> None:
+def test_a_config_error_raised_in_a_worker_process_reaches_the_parent_whole() -> None:
     # A process pool (the scenario tests' background runs) pickles a worker's exception; a
     # ConfigError that could not be rebuilt broke the whole pool instead of naming the bad key.
     import pickle
