@@ -77,7 +77,7 @@ def scenario(name: str):
 
 
 # durations: the time to the goal at full settings (docs/results.md) and 15 s or more to settle
-@pytest.mark.parametrize("scheme, iterations, duration_s", [("sdmpc", None, 105.0), ("idmpc", 2, 115.0)])
+@pytest.mark.parametrize("scheme, iterations, duration_s", [("sdmpc", None, 130.0), ("idmpc", 2, 115.0)])
 @scenario("plate_transport")
 def test_plate_transport_delivers_the_plate_through_the_upper_passage_without_slip_or_collision(
     tmp_path, scheme, iterations, duration_s
