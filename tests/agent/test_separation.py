@@ -74,16 +74,17 @@ def _solve_with_quadprog(hess, grad, c_eq, b_eq, c_in, b_in, sep_rows, sep_rhs, 
     C_in z >= b_in, sep_rows z + s_group >= sep_rhs, s >= 0 (groups None: hard rows, no slack).
     The small quadratic on s (1e-3 per m^2 against weight 1e3 per m: it moves the penalty's
     price by < 1e-6 at s = 0.5 m) only makes quadprog's Hessian positive definite. Returns
-    (z, s) or None if the hard problem is infeasible."""
+    (z, s) — for the hard problem (z, its half-planes' multipliers) — or None if the hard
+    problem is infeasible."""
     nz = hess.shape[0]
     if groups is None:
         c = np.vstack([c_eq, c_in, sep_rows]) if len(sep_rows) else np.vstack([c_eq, c_in])
         b = np.concatenate([b_eq, b_in, sep_rhs]) if len(sep_rows) else np.concatenate([b_eq, b_in])
         try:
-            z = quadprog.solve_qp(hess, -grad, c.T, b, meq=c_eq.shape[0])[0]
+            sol = quadprog.solve_qp(hess, -grad, c.T, b, meq=c_eq.shape[0])
         except ValueError:  # "constraints are inconsistent, no solution"
             return None
-        return z, np.zeros(0)
+        return sol[0], sol[4][len(b) - len(sep_rhs):]  # z, the half-planes' multipliers
     m = groups
     per = len(sep_rhs) // m
     big_h = np.zeros((nz + m, nz + m))
@@ -129,6 +130,27 @@ def _sdmpc_situation(fleet, s):
     u_prev = rng.uniform(-0.5, 0.5, 2) * fleet.robot.u_max_n
     ref = Reference.constant(pos + rng.uniform(-2.0, 2.0, 2), fleet.offsets_m, h)
     return x0, u_prev, guess, obstacles, ref
+
+
+def _exact_where_rho_exceeds_the_multipliers(hess, grad, hard, z, z_ref, s_ref, slack_m, m, weight, atol):
+    """The exact-penalty theorem behind (S2), checked where the hard problem is feasible: if ρ
+    exceeds every neighbour's summed multipliers of the hard problem's half-planes (from
+    quadprog), the soft problem has the hard solution and no slack. Where it does not (the
+    room nearly gone: the multipliers grow without bound, past any fixed ρ), the soft problem
+    may buy slack, but its optimum never costs more than the hard solution with s = 0."""
+    z_hard, lam = hard
+    per_neighbour = lam.reshape(m, -1).sum(axis=1)
+    if per_neighbour.max() < 0.9 * weight:
+        event("penalty exact")
+        assert slack_m <= 1e-6, (slack_m, per_neighbour)
+        np.testing.assert_allclose(z, z_hard, atol=atol)
+    else:
+        event("penalty below the hard multipliers")
+
+        def cost(v):
+            return 0.5 * v @ hess @ v + grad @ v
+
+        assert cost(z_ref) + weight * s_ref.sum() <= cost(z_hard) + 1e-6 * max(1.0, abs(cost(z_hard)))
 
 
 _HESSIANS: dict[int, np.ndarray] = {}
@@ -198,13 +220,9 @@ def test_separated_sdmpc_qp_matches_an_independent_solve(fleet, s):
     hard = _solve_with_quadprog(hess, g0, e_mat, -e0, c_in, b_in, sep_rows, sep_rhs, None, weight)
     event("hard problem feasible" if hard is not None else
           f"hard problem infeasible, slack {res.slack_m:.1g} m")
-    if hard is not None:  # exactness: the hard problem's solution, no slack
-        # Where the hard problem is feasible only just (its multipliers grow without bound as
-        # the room goes to zero, past any fixed ρ), the penalty may buy a sliver: at most 1 mm,
-        # a third of what the camera resolves (seen: 0.16 mm); otherwise the hard solution.
-        assert res.slack_m <= 1e-3
-        if res.slack_m <= 1e-6:
-            np.testing.assert_allclose(z, hard[0], atol=act_force_n(fleet))
+    if hard is not None:
+        _exact_where_rho_exceeds_the_multipliers(hess, g0, hard, z, z_ref, s_ref, res.slack_m, len(near),
+                                                 weight, act_force_n(fleet))
 
 
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -303,8 +321,8 @@ def test_separated_idmpc_round_matches_an_independent_solve(fleet, s):
     hard = _solve_with_quadprog(hess, g0, e_mat, -e0, c_in, b_in, sep_rows, sep_rhs, None, weight)
     event("hard problem feasible" if hard is not None else "hard problem infeasible")
     if hard is not None:
-        assert r.slack_m <= 1e-6
-        np.testing.assert_allclose(u_star.ravel(), hard[0], atol=tol)
+        _exact_where_rho_exceeds_the_multipliers(hess, g0, hard, u_star.ravel(), z_ref, s_ref, r.slack_m,
+                                                 len(near), weight, tol)
 
 
 # -- closed loop: swaps ----------------------------------------------------------------------------
