@@ -309,11 +309,15 @@ class SdmpcController:
             rows = sep.rows(guess, obstacles, free)
         eu = self._eu
         eu[:6] = tail[:6]
+        states = None  # the plan's states, once made from res.z
         if rows is None:  # the per-axis path: no neighbour within the activation distance
             res = qp.solve()
             if res.ok and sep is not None:  # does the plan it found come close to a neighbour?
                 eu[6:] = res.z
-                rows = sep.rows(guess, obstacles, free, (self._state_map @ eu).reshape(-1, 4)[:, 0:2])
+                states = (self._state_map @ eu).reshape(self.horizon + 1, 4)
+                rows = sep.rows(guess, obstacles, free, states[:, 0:2])
+                if rows is not None:
+                    states = None  # solved again below, with the half-planes
         near, slack = (), 0.0
         if rows is not None:
             res = qp.solve_separated(rows.g, rows.h, rows.neighbours.size, sep.slack_weight,
@@ -322,8 +326,9 @@ class SdmpcController:
             slack = float(qp.slack.max()) if res.ok else 0.0
         if res.ok:
             u = res.z.reshape(2, self.horizon).T.copy()  # axis-major U -> (H, 2)
-            eu[6:] = res.z
-            states = (self._state_map @ eu).reshape(self.horizon + 1, 4)
+            if states is None:
+                eu[6:] = res.z
+                states = (self._state_map @ eu).reshape(self.horizon + 1, 4)
         else:
             u = shift_inputs(self._prev.inputs) if self._prev is not None else np.zeros((self.horizon, 2))
             states = self.simulate(x0, u, d)
